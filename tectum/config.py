@@ -1,0 +1,90 @@
+"""``ReflexConfig``: the hand, the sheets' sizes, and the reflex's gains, as one frozen pytree."""
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Optional
+
+import jax
+import jax.numpy as jnp
+
+__all__ = ["ReflexConfig"]
+
+
+@dataclasses.dataclass(frozen=True)
+class ReflexConfig:
+    """Parameters of the grasp reflex; defaults are the paper's.
+
+    Static fields fix array shapes (kernel sizes, map counts) and are part of the jit cache key; the
+    traced fields are array leaves, so a sweep over them is a ``jax.vmap`` over configs.
+
+    Static:
+      max_opening: the hand's maximum finger opening ``w`` (paper Fig. 1: 5 units). It is the width of
+        the class a cells' excitatory region.
+      finger_length: ``l`` (5 units): the length of the class b cells and of the slot.
+      finger_width: ``fw`` (1 unit): the width of the class b cells' inhibitory row, and the palm's depth.
+      n_orient: cell orientations ``k * 2 pi / n_orient`` (paper: eight, every 45 degrees).
+      n_openings: finger positions each class d (e) cell can report; the width command is their
+        firing-weighted mean (openings ``max_opening * (j + 1) / n_openings``).
+      region_size: side, in cells, of a selection region.
+      region_orients: orientations a selection region spans (3: its own and both neighbours;
+        ``n_orient`` gives the paper's purely spatial regions).
+    Traced:
+      inhibition: gain of every inhibitory field relative to the excitatory ones (per unit area).
+      temperature: the soft winner-take-all's temperature, relative to the strongest region.
+      bias_turn: awkwardness cost of turning the hand half a circle from the start pose.
+      bias_reach: awkwardness cost of moving the palm across the whole retina.
+      min_strength: class c excitation below which nothing counts as graspable (``valid=False``).
+      start_pose: the hand's resting ``(x, y, theta)`` in retina units and radians; ``None`` means
+        CONVENTIONS.md's default for whatever retina it meets, ``(W, H / 2, pi)``.
+    """
+
+    max_opening: float = dataclasses.field(default=5.0, metadata=dict(static=True))
+    finger_length: float = dataclasses.field(default=5.0, metadata=dict(static=True))
+    finger_width: float = dataclasses.field(default=1.0, metadata=dict(static=True))
+    n_orient: int = dataclasses.field(default=8, metadata=dict(static=True))
+    n_openings: int = dataclasses.field(default=5, metadata=dict(static=True))
+    region_size: int = dataclasses.field(default=5, metadata=dict(static=True))
+    region_orients: int = dataclasses.field(default=3, metadata=dict(static=True))
+    inhibition: Any = 4.0
+    temperature: Any = 0.05
+    bias_turn: Any = 1.0
+    bias_reach: Any = 1.0
+    min_strength: Any = 1e-3
+    start_pose: Optional[Any] = None
+
+    def __post_init__(self):
+        if not (self.max_opening > 0 and self.finger_length > 0 and self.finger_width > 0):
+            raise ValueError("hand dimensions must be positive")
+        if self.n_orient < 1 or self.n_orient % 2:
+            raise ValueError(f"n_orient must be a positive even number (fingers face each other), got {self.n_orient}")
+        if self.n_openings < 1 or self.region_size < 1 or self.region_size % 2 == 0:
+            raise ValueError("n_openings must be >= 1 and region_size a positive odd number")
+        if not 1 <= self.region_orients <= self.n_orient or self.region_orients % 2 == 0 and self.region_orients != self.n_orient:
+            raise ValueError("region_orients must be odd and at most n_orient (or equal to n_orient)")
+        if self.start_pose is not None and not isinstance(self.start_pose, jax.core.Tracer):
+            sp = jnp.asarray(self.start_pose)
+            if sp.shape[-1:] != (3,):
+                raise ValueError(f"start_pose is (x, y, theta), got shape {sp.shape}")
+
+    @property
+    def orientations(self):
+        """Cell orientations in radians, ``[n_orient]``."""
+        return [2 * math.pi * k / self.n_orient for k in range(self.n_orient)]
+
+    def resolved_start_pose(self, shape) -> jnp.ndarray:
+        """The start pose ``[3]`` for a retina of ``shape = (H, W)``."""
+        if self.start_pose is None:
+            h, w = shape
+            return jnp.array([float(w), h / 2.0, math.pi], jnp.float32)
+        return jnp.asarray(self.start_pose, jnp.float32)
+
+    def replace(self, **changes) -> "ReflexConfig":
+        return dataclasses.replace(self, **changes)
+
+
+jax.tree_util.register_dataclass(
+    ReflexConfig,
+    data_fields=[f.name for f in dataclasses.fields(ReflexConfig) if not f.metadata.get("static")],
+    meta_fields=[f.name for f in dataclasses.fields(ReflexConfig) if f.metadata.get("static")],
+)

@@ -1,0 +1,151 @@
+"""The two-finger hand (paper Fig. 1): its parts in the hand's frame, the detectors' kernels built
+from them, and the footprint test that says whether a command is geometrically sound.
+
+Hand frame (CONVENTIONS.md): ``s`` along ``theta`` (palm toward fingertips), ``t`` along the left
+normal ``(-sin theta, cos theta)``, origin at the palm centre. For an opening ``width``:
+
+  slot          0 <= s <= l,   |t| <= width / 2
+  left finger   0 <= s <= l,   width / 2 <= t <= width / 2 + fw
+  right finger  0 <= s <= l,   -width / 2 - fw <= t <= -width / 2
+  palm        -fw <= s <= 0,   |t| <= width / 2 + fw
+
+Kernels are rasterised by area (``tectum.raster``): a rotated field gives each retina square the exact
+area of the square it covers, so the diagonal cells are as faithful as the axis-aligned ones.
+"""
+from __future__ import annotations
+
+import functools
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from tectum.raster import rasterise
+
+__all__ = ["parts", "rect_polygon", "field_kernel", "footprint", "sound", "Footprint",
+           "FINGER_TOL", "PALM_TOL", "SLOT_MIN", "INNER_MIN"]
+
+# Soundness tolerances, in retina squares of dark area. "Nearly empty": a finger or the palm may
+# brush at most a quarter square (5% of a default finger); the slot must hold at least one square of
+# object, at least half a square of it in the slot's inner half (0 <= s <= l/2, toward the palm).
+FINGER_TOL = 0.25
+PALM_TOL = 0.25
+SLOT_MIN = 1.0
+INNER_MIN = 0.5
+
+
+def parts(width: float, length: float, fw: float) -> dict[str, tuple[float, float, float, float]]:
+    """The hand's parts as rectangles ``(s0, s1, t0, t1)`` in the hand frame, for an opening ``width``."""
+    h = width / 2.0
+    return {
+        "slot": (0.0, length, -h, h),
+        "inner": (0.0, length / 2.0, -h, h),
+        "left": (0.0, length, h, h + fw),
+        "right": (0.0, length, -h - fw, -h),
+        "palm": (-fw, 0.0, -h - fw, h + fw),
+    }
+
+
+def rect_polygon(theta: float, origin, rect) -> np.ndarray:
+    """Counter-clockwise ``[4, 2]`` (x, y) vertices of hand-frame rectangle ``rect`` at pose
+    ``(origin, theta)``."""
+    s0, s1, t0, t1 = rect
+    u = np.array([math.cos(theta), math.sin(theta)])
+    n = np.array([-math.sin(theta), math.cos(theta)])
+    corners = [(s0, t0), (s1, t0), (s1, t1), (s0, t1)]  # CCW in (s, t), a proper rotation keeps it CCW
+    return np.array([np.asarray(origin, float) + s * u + t * n for s, t in corners])
+
+
+@functools.lru_cache(maxsize=None)
+def field_kernel(theta: float, rect: tuple, radius: int, anchor_s: float = 0.0) -> np.ndarray:
+    """Area-weighted kernel ``[2r+1, 2r+1]`` of a receptive field.
+
+    ``rect`` is in the hand frame of a hand at orientation ``theta`` whose palm lies ``anchor_s``
+    units behind the cell; the cell sits at the centre square of the kernel. Entry ``[r + di, r + dj]``
+    is the area of retina square ``(i + di, j + dj)`` that the field covers for the cell at ``(i, j)``.
+    """
+    s0, s1, t0, t1 = rect
+    poly = rect_polygon(theta, (0.0, 0.0), (s0 - anchor_s, s1 - anchor_s, t0, t1))
+    size = 2 * radius + 1
+    k = rasterise([poly], (size, size), origin=(-radius - 0.5, -radius - 0.5), check=False)
+    covered = abs((s1 - s0) * (t1 - t0))
+    if abs(k.sum() - covered) > 1e-6 * max(1.0, covered):
+        raise ValueError(f"kernel radius {radius} too small for field {rect} at theta={theta:.3f}")
+    return k
+
+
+class Footprint(NamedTuple):
+    """Dark area (retina squares) under each part of the hand at a command; leaves shaped like the
+    command's batch."""
+    slot: jnp.ndarray
+    inner: jnp.ndarray
+    left: jnp.ndarray
+    right: jnp.ndarray
+    palm: jnp.ndarray
+
+
+_SUB = 8  # quadrature points per unit length
+
+
+def footprint(retina, command, max_opening: float = 5.0, finger_length: float = 5.0,
+              finger_width: float = 1.0) -> Footprint:
+    """Dark area under the slot, its inner half, both fingers and the palm for one command.
+
+    Args:
+      retina: ``[H, W]`` darkness proportions.
+      command: anything with ``x, y, theta, width`` scalars (a ``GraspCommand``) in retina units.
+    Returns:
+      ``Footprint`` of scalars, in retina squares. Quadrature: ``_SUB`` points per unit along each
+      side of every part (exact up to the parts' edges, error below 1/_SUB of the perimeter).
+    """
+    h_, w_ = retina.shape
+    l, fw = finger_length, finger_width
+    width = jnp.clip(command.width, 0.0, max_opening)
+    half = width / 2.0
+    c, s = jnp.cos(command.theta), jnp.sin(command.theta)
+
+    def overlap(s0, s1, t0, t1, ns, nt):
+        # ns x nt midpoints of the rectangle; the rectangle's size may be traced (t depends on width).
+        fs = (jnp.arange(ns) + 0.5) / ns
+        ft = (jnp.arange(nt) + 0.5) / nt
+        ss = s0 + (s1 - s0) * fs[:, None]
+        tt = t0 + (t1 - t0) * ft[None, :]
+        px = command.x + ss * c - tt * s
+        py = command.y + ss * s + tt * c
+        j = jnp.floor(px).astype(jnp.int32)
+        i = jnp.floor(py).astype(jnp.int32)
+        inside = (i >= 0) & (i < h_) & (j >= 0) & (j < w_)
+        val = jnp.where(inside, retina[jnp.clip(i, 0, h_ - 1), jnp.clip(j, 0, w_ - 1)], 0.0)
+        return jnp.mean(val) * jnp.abs((s1 - s0) * (t1 - t0))
+
+    n_l = int(math.ceil(_SUB * l))
+    n_f = int(math.ceil(_SUB * fw))
+    n_w = int(math.ceil(_SUB * (max_opening + 2 * fw)))
+    return Footprint(
+        slot=overlap(0.0, l, -half, half, n_l, n_w),
+        inner=overlap(0.0, l / 2, -half, half, n_l // 2 + 1, n_w),
+        left=overlap(0.0, l, half, half + fw, n_l, n_f),
+        right=overlap(0.0, l, -half - fw, -half, n_l, n_f),
+        palm=overlap(-fw, 0.0, -half - fw, half + fw, n_f, n_w),
+    )
+
+
+def sound(retina, command, max_opening: float = 5.0, finger_length: float = 5.0,
+          finger_width: float = 1.0):
+    """Whether a command is geometrically sound (CONVENTIONS.md): both fingers and the palm on
+    (nearly) empty retina, the slot holding a real part of an object that reaches its inner half,
+    ``0 < width <= max_opening`` and every number finite. Works under ``jit`` and ``vmap``.
+
+    Args:
+      retina: ``[H, W]``.
+      command: ``x, y, theta, width`` scalars.
+    Returns:
+      bool scalar.
+    """
+    f = footprint(retina, command, max_opening, finger_length, finger_width)
+    finite = jnp.isfinite(command.x) & jnp.isfinite(command.y) & jnp.isfinite(command.theta) & jnp.isfinite(command.width)
+    ok_width = (command.width > 0) & (command.width <= max_opening + 1e-4)
+    return (finite & ok_width & (f.left <= FINGER_TOL) & (f.right <= FINGER_TOL) & (f.palm <= PALM_TOL)
+            & (f.slot >= SLOT_MIN) & (f.inner >= INNER_MIN))
