@@ -1,0 +1,329 @@
+"""Grasp trials: place the hand, lower it, close, lift, hold; in MuJoCo MJX (batched) or native MuJoCo.
+
+Protocol (``TrialConfig``, dt 4 ms, 200 steps = 0.8 s): the hand starts with its fingertips
+``start_clearance`` above the objects' tops at ``(x, y, theta)`` with the fingers ``width`` apart;
+descends to ``tip_clearance`` above the table; closes with force-limited fingers; lifts ``lift_height``;
+holds. ``success``: the command was well formed, the simulation stable, some object ended at least
+``success_lift`` above where it started, and the fingers did not close on nothing (gap > ``min_gap``).
+
+One compiled program per (config, batch size): every model has the same topology (``sim.world``) and
+the scene enters only through batched model fields (``_BATCHED``), per trial inside
+``jax.lax.map(..., batch_size=config.map_batch)``. The map, not one vmap of the whole batch, because a
+1024-wide vmap of the Newton solver's Cholesky deadlocked the CPU (shared/notes/MJX.md).
+
+Solver and budget, for speed on the CPU: Newton, 4 iterations and 6 line-search steps (1-2 gave NaNs
+and poor agreement with native); pyramidal cones; implicitfast with joint damping so dt = 4 ms stays
+stable. Contacts: feet-table (12 sphere-plane contacts, cheap) and hand-object boxes (box-box, 4
+contacts a pair); ``max_geom_pairs`` keeps the nearest ``max_geom_pairs`` hand-box pairs by bounding
+sphere, so the box-box budget is ``4 * max_geom_pairs`` contacts whatever the scene. A step where more
+hand-box pairs than that have overlapping bounding spheres sets ``overflow`` (a contact may have been
+dropped) and makes the trial unstable. On a GPU the same call runs there; ``impl="warp"`` would replace
+the fixed-size contact list with ``naconmax``/``njmax`` budgets and native-like collision functions.
+
+Native MuJoCo (``engine="native"``) is the referee: the same padded models, compiled per scene with
+``MjSpec`` (editing ``geom_size`` in place loses contacts), stepped by ``mujoco.rollout``; it has no
+contact budget (box-box up to 8 contacts), and a reset after divergence (time jumps back) is unstable.
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import mjx
+
+from sim import world
+from sim.scenes import polygon_distance
+from tectum.raster import check_polygon
+
+__all__ = ["TrialConfig", "TrialResult", "grasp_trials"]
+
+_BATCHED = ("body_inertia", "body_invweight0", "body_iquat", "body_mass", "body_pos", "body_subtreemass",
+            "dof_M0", "dof_invweight0", "geom_aabb", "geom_pos", "geom_quat", "geom_rbound", "geom_size",
+            "qpos0", "qpos_spring")
+
+
+@dataclasses.dataclass(frozen=True)
+class TrialConfig:
+    """The world and the protocol; hashable, every field static (it keys the compiled program).
+
+    Lengths in cm, forces in N, masses in kg, times in s unless stated.
+    """
+    height: float = 3.0  # object prisms' height (issue 3)
+    density: float = 0.7  # g/cm^3, wood: a 16 x 4 bar weighs 134 g
+    object_friction: float = 0.5  # object feet and boxes, MuJoCo's default-like sliding friction
+    table_friction: float = 0.5  # so objects slide a little when pushed rather than tip
+    finger_friction: float = 1.0  # rubber pads; contact friction is the larger of the two
+    finger_length: float = 5.0  # paper Fig. 1, l
+    finger_width: float = 1.0  # paper Fig. 1, fw
+    max_opening: float = 5.0  # paper Fig. 1, w
+    finger_height: float = 4.0  # taller than objects, so the whole side of an object is gripped
+    finger_mass: float = 0.05  # light fingers, so closing does not knock objects away
+    palm_mass: float = 0.5  # with gravity compensation the servos only fight contacts
+    palm_kp: float = 2000.0  # N/m: 5 N of contact moves the palm 2.5 mm
+    palm_damping: float = 50.0  # N s/m: near-critical for the palm's 0.6 kg at palm_kp
+    finger_kp: float = 1000.0  # N/m: saturates at grip_force 5 mm from the target
+    finger_damping: float = 20.0  # N s/m: fingers close at grip_force / damping = 25 cm/s
+    grip_force: float = 5.0  # per finger: 2 * 1.0 * 5 N holds 1 kg, 7x the heaviest object
+    press_force: float = 20.0  # the z servo's limit: a palm on an object stops, it does not crush
+    max_objects: int = 3  # object slots in every model (the "three" family)
+    boxes_per_object: int = 8  # 2-4% area error on curved shapes (sim.world.object_boxes)
+    feet: int = 4  # support points per object: a rectangle's corners
+    dt: float = 0.004  # the largest step that stayed stable (MJX.md)
+    iterations: int = 4  # Newton iterations (MJX.md: fewer gave NaNs)
+    ls_iterations: int = 6  # line-search iterations (MJX.md)
+    max_geom_pairs: int = 8  # hand-box pairs solved per step: fingers and palm on up to 8 boxes
+    start_clearance: float = 1.0  # fingertips start this far above the tallest object top
+    tip_clearance: float = 0.3  # fingertips stop this far above the table (table contacts are off)
+    lift_height: float = 10.0  # issue 3
+    success_lift: float = 5.0  # issue 3
+    min_gap: float = 0.2  # a closed hand with less than this between its fingers holds nothing
+    blocked_margin: float = 0.5  # fingertips this far above their goal after descending: blocked
+    table_size: float = 50.0  # the retina's patch of table; objects must lie on it
+    steps_descend: int = 40  # 0.16 s to lower 4.3 cm
+    steps_settle: int = 10  # 0.04 s for the palm servo to reach its target
+    steps_close: int = 40  # 0.16 s: fingers cross 2.5 cm at 25 cm/s and squeeze
+    steps_lift: int = 80  # 0.32 s: 10 cm at 31 cm/s, slow enough that the grip is quasi-static
+    steps_hold: int = 30  # 0.12 s: a slipping object shows it
+    map_batch: int = 256  # trials per vmap inside lax.map (the 1024-vmap deadlock, MJX.md)
+
+    @property
+    def n_steps(self) -> int:
+        return self.steps_descend + self.steps_settle + self.steps_close + self.steps_lift + self.steps_hold
+
+    def replace(self, **changes) -> "TrialConfig":
+        return dataclasses.replace(self, **changes)
+
+
+class TrialResult(NamedTuple):
+    """Per-trial outcomes, leaves ``[n]`` (``object_pose`` ``[n, 7]``).
+
+    success: well-formed command, stable simulation, an object lifted >= success_lift, fingers not shut.
+    lift: the most-lifted object's rise, cm.
+    stable: finite state throughout and (MJX) within the contact budget / (native) never reset.
+    attempted: the command was finite, ``0 < width <= max_opening`` and (for a GraspCommand) valid;
+      other trials are simulated with the hand off the table and never succeed.
+    held: index of the most-lifted object in the trial's list.
+    object_pose: that object's final (x, y, z) in cm and quaternion (w, x, y, z).
+    gap: final gap between the fingers' inner faces, cm.
+    blocked: the descent stopped ``blocked_margin`` or more above its goal (the hand landed on something).
+    overflow: (MJX) more hand-box pairs came near than ``max_geom_pairs`` at some step.
+    finite: the state stayed finite.
+    """
+    success: np.ndarray
+    lift: np.ndarray
+    stable: np.ndarray
+    attempted: np.ndarray
+    held: np.ndarray
+    object_pose: np.ndarray
+    gap: np.ndarray
+    blocked: np.ndarray
+    overflow: np.ndarray
+    finite: np.ndarray
+
+
+# --- inputs -----------------------------------------------------------------------------------------
+
+def _check_objects(objects, cfg):
+    """Validated polygons per trial, or ``ValueError`` naming the trial."""
+    checked = []
+    for n, polys in enumerate(objects):
+        if isinstance(polys, np.ndarray) and polys.ndim == 2:
+            polys = [polys]
+        if not 1 <= len(polys) <= cfg.max_objects:
+            raise ValueError(f"trial {n}: {len(polys)} objects, expected 1 to {cfg.max_objects}")
+        try:
+            polys = [check_polygon(p) for p in polys]
+        except ValueError as e:
+            raise ValueError(f"trial {n}: {e}") from None
+        for p in polys:
+            if p.min() < 0 or p.max() > cfg.table_size:
+                raise ValueError(f"trial {n}: object off the table's [0, {cfg.table_size}] cm patch")
+        for i, p in enumerate(polys):
+            for q in polys[i + 1:]:
+                if polygon_distance(p, q) <= 0:
+                    raise ValueError(f"trial {n}: objects overlap")
+        checked.append(polys)
+    return checked
+
+
+def _commands(commands, n, cfg):
+    """``(cmd [n, 4] float64 with bad rows replaced by an off-table pose, attempted [n] bool)``."""
+    valid = np.ones(n, bool)
+    if hasattr(commands, "theta"):
+        valid = np.broadcast_to(np.asarray(commands.valid, bool), (n,)).copy() if hasattr(commands, "valid") else valid
+        commands = np.stack([np.asarray(getattr(commands, k), np.float64).reshape(-1)
+                             for k in ("x", "y", "theta", "width")], 1)
+    cmd = np.asarray(commands, np.float64)
+    if cmd.shape != (n, 4):
+        raise ValueError(f"commands must be [{n}, 4] (x, y, theta, width), got {cmd.shape}")
+    ok = valid & np.all(np.isfinite(cmd), 1) & (cmd[:, 3] > 0) & (cmd[:, 3] <= cfg.max_opening + 1e-6)
+    safe = np.array([-0.5 * cfg.table_size, -0.5 * cfg.table_size, 0.0, cfg.max_opening])
+    return np.where(ok[:, None], cmd, safe), ok
+
+
+def _z_start(cfg):
+    return cfg.height + cfg.start_clearance
+
+
+def _initial_qpos(model, cmd, cfg):
+    """``[nq]``: the hand at the command above the objects, objects where the model put them."""
+    q = model.qpos0.copy()
+    x, y, theta, width = cmd
+    q[:6] = [x * world.CM, y * world.CM, _z_start(cfg) * world.CM, theta, width / 2 * world.CM,
+             width / 2 * world.CM]
+    return q
+
+
+def _controls(cmd, cfg):
+    """``[n_steps, 6]`` servo targets (SI): descend, settle, close, lift, hold."""
+    x, y, theta, width = cmd
+    z0, z1 = _z_start(cfg), cfg.tip_clearance
+    z = np.concatenate([np.linspace(z0, z1, cfg.steps_descend), np.full(cfg.steps_settle + cfg.steps_close, z1),
+                        np.linspace(z1, z1 + cfg.lift_height, cfg.steps_lift), np.full(cfg.steps_hold, z1 + cfg.lift_height)])
+    open_steps = cfg.steps_descend + cfg.steps_settle
+    finger = np.where(np.arange(cfg.n_steps) < open_steps, width / 2, 0.0)
+    c = np.zeros((cfg.n_steps, 6))
+    c[:, 0], c[:, 1], c[:, 2], c[:, 3] = x * world.CM, y * world.CM, z * world.CM, theta
+    c[:, 4] = c[:, 5] = finger * world.CM
+    return c
+
+
+def _build(objects, cfg):
+    models = []
+    for polys in objects:
+        m = world.build(polys, cfg)
+        m.geom_sameframe[:] = 0  # keep this trace-time flag equal across scenes; it only saves work
+        models.append(m)
+    return models
+
+
+# --- MJX ---------------------------------------------------------------------------------------------
+
+def _hand_box_pairs(model, cfg):
+    """Geom ids ``[p, 2]`` of every hand-geom / object-box pair (the box-box collision group)."""
+    hand = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, g) for g in ("palm", "left", "right")]
+    boxes = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, f"obj{i}_box{k}")
+             for i in range(cfg.max_objects) for k in range(cfg.boxes_per_object)]
+    return np.array([(h, b) for h in hand for b in boxes])
+
+
+def _mjx_trial(base, pairs, cfg, fields, qpos, ctrl):
+    """One trial: final qpos ``[nq]``, finite, overflow, palm z after descending (m)."""
+    m = base.tree_replace(fields)
+    d = mjx.make_data(m).replace(qpos=qpos, ctrl=ctrl[0])
+    d = mjx.forward(m, d)
+    close_at = cfg.steps_descend + cfg.steps_settle
+
+    def step(carry, inp):
+        d, finite, overflow, z_close = carry
+        t, u = inp
+        d = mjx.step(m, d.replace(ctrl=u))
+        pos = d.geom_xpos[pairs]
+        near = jnp.linalg.norm(pos[:, 0] - pos[:, 1], axis=-1) < m.geom_rbound[pairs].sum(-1)
+        finite = finite & jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))
+        overflow = overflow | (jnp.sum(near) > cfg.max_geom_pairs)
+        z_close = jnp.where(t == close_at - 1, d.qpos[2], z_close)
+        return (d, finite, overflow, z_close), None
+
+    init = (d, jnp.array(True), jnp.array(False), jnp.array(0.0, qpos.dtype))
+    (d, finite, overflow, z_close), _ = jax.lax.scan(step, init, (jnp.arange(cfg.n_steps), ctrl))
+    return d.qpos, finite, overflow, z_close
+
+
+@functools.lru_cache(maxsize=None)
+def _mjx_program(cfg):
+    """The jitted batch runner for ``cfg`` (one per config; jax caches one compile per batch shape)."""
+    def run(base, pairs, fields, qpos, ctrl):
+        def one(xs):
+            return _mjx_trial(base, pairs, cfg, *xs)
+        return jax.lax.map(one, (fields, qpos, ctrl), batch_size=cfg.map_batch)
+    return jax.jit(run)
+
+
+def _run_mjx(models, qpos, ctrl, cfg):
+    base = mjx.put_model(models[0])
+    fields = {k: jnp.asarray(np.stack([getattr(m, k) for m in models]), jnp.float32) for k in _BATCHED}
+    pairs = jnp.asarray(_hand_box_pairs(models[0], cfg))
+    out = _mjx_program(cfg)(base, pairs, fields, jnp.asarray(qpos, jnp.float32), jnp.asarray(ctrl, jnp.float32))
+    return tuple(np.asarray(o) for o in out)
+
+
+# --- native ------------------------------------------------------------------------------------------
+
+def _run_native(models, qpos, ctrl, cfg):
+    from mujoco import rollout
+
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    states = []
+    for m, q in zip(models, qpos):
+        d = mujoco.MjData(m)
+        d.qpos[:] = q
+        d.ctrl[:] = ctrl[0, 0]
+        state = np.empty(mujoco.mj_stateSize(m, spec))
+        mujoco.mj_getState(m, d, state, spec)
+        states.append(state)
+    datas = [mujoco.MjData(models[0]) for _ in range(2)]
+    traj, _ = rollout.rollout(models, datas, np.stack(states), ctrl)
+    nq = models[0].nq
+    close_at = cfg.steps_descend + cfg.steps_settle
+    final = traj[:, -1]
+    finite = np.all(np.isfinite(traj.reshape(len(models), -1)), 1)
+    no_reset = np.abs(final[:, 0] - cfg.n_steps * cfg.dt) < cfg.dt / 2  # state[0] is time
+    return final[:, 1:1 + nq], finite & no_reset, np.zeros(len(models), bool), traj[:, close_at - 1, 1 + 2]
+
+
+# --- the public call ---------------------------------------------------------------------------------
+
+def grasp_trials(objects, commands, config: TrialConfig = TrialConfig(), engine: str = "mjx") -> TrialResult:
+    """Run one grasp trial per (objects, command).
+
+    Args:
+      objects: sequence of length ``n``; entry ``k`` is a list of CCW simple polygons ``[m, 2]`` (retina
+        units = cm on the table, at most ``config.max_objects``, not overlapping, on the table's patch).
+      commands: ``[n, 4]`` rows ``(x, y, theta, width)`` (cm, radians) or a ``tectum.GraspCommand`` with
+        leaves ``[n]``.
+      config: ``TrialConfig``.
+      engine: ``"mjx"`` (one compiled batch) or ``"native"`` (C MuJoCo, ``mujoco.rollout``).
+    Returns:
+      ``TrialResult`` of numpy arrays ``[n]``.
+    Raises:
+      ValueError: malformed, clockwise, self-intersecting, overlapping or off-table objects, wrong
+        command shape, unknown engine. Non-finite or out-of-range commands do not raise: those trials
+        have ``attempted=False`` and never succeed.
+    """
+    if engine not in ("mjx", "native"):
+        raise ValueError(f"engine must be 'mjx' or 'native', got {engine!r}")
+    objects = _check_objects(objects, config)
+    n = len(objects)
+    cmd, attempted = _commands(commands, n, config)
+    models = _build(objects, config)
+    qpos = np.stack([_initial_qpos(m, c, config) for m, c in zip(models, cmd)])
+    ctrl = np.stack([_controls(c, config) for c in cmd])
+    run = _run_mjx if engine == "mjx" else _run_native
+    q_final, finite, overflow, z_close = run(models, qpos, ctrl, config)
+    return _outcome(objects, qpos, q_final, finite, overflow, z_close, attempted, config)
+
+
+def _outcome(objects, q0, q1, finite, overflow, z_close, attempted, cfg):
+    n_obj = np.array([len(o) for o in objects])
+    slots = np.arange(cfg.max_objects)
+    z_index = 6 + 7 * slots + 2
+    rise = np.where(slots[None] < n_obj[:, None], (q1[:, z_index] - q0[:, z_index]) / world.CM, -np.inf)
+    rise = np.where(np.isfinite(q1[:, z_index]), rise, -np.inf)
+    held = np.argmax(rise, 1)
+    lift = np.where(finite, rise[np.arange(len(held)), held], np.nan)
+    base = 6 + 7 * held
+    pose = np.stack([q1[np.arange(len(held)), base + k] for k in range(7)], 1)
+    pose[:, :3] /= world.CM
+    gap = (q1[:, 4] + q1[:, 5]) / world.CM
+    stable = finite & ~overflow
+    blocked = z_close / world.CM > cfg.tip_clearance + cfg.blocked_margin
+    success = attempted & stable & (np.nan_to_num(lift, nan=-1.0) >= cfg.success_lift) & (gap > cfg.min_gap)
+    return TrialResult(success=success, lift=lift, stable=stable, attempted=attempted, held=held,
+                       object_pose=pose, gap=gap, blocked=blocked, overflow=overflow, finite=finite)

@@ -1,0 +1,261 @@
+"""The grasp world as an ``MjSpec``: a table, polygon prisms as boxes on feet, the two-finger hand.
+
+Units: the builder takes retina units (cm) and radians and writes SI (m, kg, N) into the model.
+
+Objects. MJX cannot vary mesh vertices per trial, so every object is a union of at most
+``boxes_per_object`` boxes (``object_boxes``: the polygon sliced into slabs along its best axis, each
+slab's cross-section as boxes, adjacent slabs merged greedily where that costs least area) standing on
+``feet`` small spheres at its convex hull's extreme vertices. The boxes touch only the hand; the feet
+touch only the table: a rigid prism on a plane is carried by its base's hull, so feet give the same
+support for a quarter of the contacts of box-on-plane. Mass and inertia are the exact prism's
+(``prism_inertia``), not the boxes'. Objects do not touch one another (they start ``CLEARANCE`` apart).
+
+Padding. Every model has the same topology (``max_objects`` objects of ``boxes_per_object`` boxes):
+unused boxes sit 10 m below their body, unused objects rest 1 m off the table's patch, so one compiled
+MJX program serves every scene and only sizes, positions and inertias vary.
+
+Hand (CONVENTIONS.md, fingers in the hand frame ``s`` along ``theta``, ``t`` to its left): a palm body on
+slide x, y, z and a yaw hinge (position servos), origin at the palm centre at the fingers' base and at
+fingertip height; the palm plate ``-fw <= s <= 0``, ``|t| <= w/2 + fw`` reaches down as far as the
+fingertips, so a palm over an object stops the descent; two box fingers ``l`` long, ``fw`` thick on slides
+along ``t`` whose joint value is the inner face's distance from the axis, closed by force-limited servos.
+"""
+from __future__ import annotations
+
+import math
+
+import mujoco
+import numpy as np
+
+from tectum.raster import polygon_area
+
+__all__ = ["object_boxes", "feet", "prism_inertia", "build", "HAND_JOINTS", "CM"]
+
+CM = 0.01  # metres per retina unit
+HAND_JOINTS = ("x", "y", "z", "yaw", "left", "right")  # hand qpos / ctrl layout, first in the model
+_PAD_DEPTH = 10.0  # metres below its body that an unused box is parked
+_PARK = 1.0  # metres beyond the table's patch where unused objects rest
+_FOOT_RADIUS = 0.2  # cm
+# contype / conaffinity bits: feet touch the table, object boxes touch the hand, nothing else touches
+_TABLE, _FOOT, _OBJECT, _HAND = (0, 2), (2, 0), (4, 0), (0, 4)
+
+
+# --- objects as boxes -------------------------------------------------------------------------------
+
+def _sections(p, u):
+    """Intervals ``[k, 2]`` of ``v`` where the line ``u = const`` crosses polygon ``p`` (``[n, 2]`` in
+    (u, v))."""
+    a, b = p, np.roll(p, -1, 0)
+    hit = (a[:, 0] <= u) != (b[:, 0] <= u)  # half-open, so a line through a vertex counts it once
+    v = a[hit, 1] + (u - a[hit, 0]) * (b[hit, 1] - a[hit, 1]) / (b[hit, 0] - a[hit, 0])
+    return np.sort(v).reshape(-1, 2)
+
+
+def _symdiff(a, b):
+    """Length of the symmetric difference of two sets of disjoint intervals."""
+    def covered(iv, x):
+        return np.any((iv[:, :1] <= x) & (x < iv[:, 1:]), 0) if len(iv) else np.zeros(len(x), bool)
+    cuts = np.unique(np.concatenate([a.ravel(), b.ravel()]))
+    if len(cuts) < 2:
+        return 0.0
+    mid = (cuts[:-1] + cuts[1:]) / 2
+    return float(np.sum(np.diff(cuts) * (covered(a, mid) != covered(b, mid))))
+
+
+_SAMPLES = 5  # lines per slab on which a slab's boxes are compared with the polygon
+
+
+def _slab(p, u0, u1):
+    """(intervals at the slab's middle, area error of those boxes against the polygon) for slab
+    ``u0 <= u <= u1``."""
+    iv = _sections(p, (u0 + u1) / 2)
+    us = u0 + (u1 - u0) * (np.arange(_SAMPLES) + 0.5) / _SAMPLES
+    err = (u1 - u0) * np.mean([_symdiff(_sections(p, u), iv) for u in us])
+    return iv, err
+
+
+_MAX_SLAB = 1.0  # cm: the widest starting slab, so that tapers and curves can be followed
+_MIN_SLAB = 0.25  # cm: vertex cuts closer than this share a slab
+
+
+def _boxes_along(p, max_boxes):
+    """Greedy slabbing of ``p`` (already in its (u, v) frame): start with slabs between consecutive
+    vertex ``u`` (split to at most ``_MAX_SLAB`` wide); merge the neighbours that cost least error,
+    free merges always, until at most ``max_boxes`` boxes remain. Returns (boxes ``[k, 4]`` as
+    (u0, u1, v0, v1), total area error)."""
+    cuts = [p[:, 0].min()]
+    for u in np.unique(p[:, 0])[1:]:
+        if u - cuts[-1] >= _MIN_SLAB or u == p[:, 0].max():
+            cuts += list(np.linspace(cuts[-1], u, int(np.ceil((u - cuts[-1]) / _MAX_SLAB)) + 1)[1:])
+    slabs = [(cuts[i], cuts[i + 1]) + _slab(p, cuts[i], cuts[i + 1]) for i in range(len(cuts) - 1)]
+    merged = [_slab(p, slabs[i][0], slabs[i + 1][1]) for i in range(len(slabs) - 1)]
+    while len(slabs) > 1:
+        cost = [m[1] - slabs[i][3] - slabs[i + 1][3] for i, m in enumerate(merged)]
+        i = int(np.argmin(cost))
+        if sum(len(s[2]) for s in slabs) <= max_boxes and cost[i] > 1e-9:
+            break
+        slabs[i:i + 2] = [(slabs[i][0], slabs[i + 1][1]) + merged[i]]
+        merged[max(i - 1, 0):i + 2] = [_slab(p, slabs[j][0], slabs[j + 1][1])
+                                       for j in range(max(i - 1, 0), min(i + 1, len(slabs) - 1))]
+    if sum(len(s[2]) for s in slabs) > max_boxes:
+        raise ValueError(f"polygon needs more than {max_boxes} boxes in any slabbing")
+    boxes = np.array([(u0, u1, a, b) for u0, u1, iv, _ in slabs for a, b in iv])
+    return boxes, sum(s[3] for s in slabs)
+
+
+def object_boxes(polygon, max_boxes: int = 8) -> np.ndarray:
+    """Boxes approximating a simple CCW polygon, tried along its principal axis and its longest edge,
+    the better kept.
+
+    Args:
+      polygon: ``[n, 2]`` vertices, retina units.
+      max_boxes: most boxes allowed.
+    Returns:
+      ``[k, 5]`` rows ``(cx, cy, angle, half_u, half_v)``: centre (retina units), the box's long-axis
+      angle (radians) and half extents along it and across it.
+    """
+    p = np.asarray(polygon, float)
+    c = p.mean(0)
+    q = p - c
+    cov = q.T @ q
+    evals, evecs = np.linalg.eigh(cov)
+    edges = np.roll(p, -1, 0) - p
+    longest = np.argsort(-np.linalg.norm(edges, axis=1))[:1]
+    angles = [math.atan2(evecs[1, 1], evecs[0, 1])] + [math.atan2(e[1], e[0]) for e in edges[longest]]
+    best = None
+    for ang in angles:
+        rot = np.array([[math.cos(ang), math.sin(ang)], [-math.sin(ang), math.cos(ang)]])
+        boxes, err = _boxes_along(q @ rot.T, max_boxes)
+        if best is None or err < best[2] - 1e-9:
+            best = (ang, boxes, err)
+    ang, boxes, _ = best
+    uc, vc = (boxes[:, 0] + boxes[:, 1]) / 2, (boxes[:, 2] + boxes[:, 3]) / 2
+    centre = c + np.stack([uc * math.cos(ang) - vc * math.sin(ang), uc * math.sin(ang) + vc * math.cos(ang)], 1)
+    return np.column_stack([centre, np.full(len(boxes), ang), (boxes[:, 1] - boxes[:, 0]) / 2,
+                            (boxes[:, 3] - boxes[:, 2]) / 2])
+
+
+def feet(polygon, n: int = 4) -> np.ndarray:
+    """``[n, 2]`` support points: farthest-point picks among the polygon's convex hull vertices, first
+    the one farthest from the centroid (a rectangle gives its four corners)."""
+    from scipy.spatial import ConvexHull
+
+    p = np.asarray(polygon, float)
+    hull = p[ConvexHull(p).vertices]
+    pick = [int(np.argmax(np.linalg.norm(hull - p.mean(0), axis=1)))]
+    while len(pick) < n:
+        d = np.min(np.linalg.norm(hull[:, None] - hull[pick][None], axis=-1), axis=1)
+        pick.append(int(np.argmax(d)))
+    return hull[pick]
+
+
+def prism_inertia(polygon, height: float, density: float):
+    """Mass (kg), centroid (cm, [2]) and inertia about the centre of mass (kg m^2, MuJoCo's
+    ``fullinertia`` order ixx, iyy, izz, ixy, ixz, iyz) of a polygon prism ``height`` cm tall of
+    ``density`` g/cm^3."""
+    p = np.asarray(polygon, float)
+    a = polygon_area(p)
+    x0, y0 = p[:, 0], p[:, 1]
+    x1, y1 = np.roll(x0, -1), np.roll(y0, -1)
+    cr = x0 * y1 - x1 * y0
+    cx = np.sum((x0 + x1) * cr) / (6 * a)
+    cy = np.sum((y0 + y1) * cr) / (6 * a)
+    ixx = np.sum((y0 ** 2 + y0 * y1 + y1 ** 2) * cr) / 12 - a * cy ** 2  # int y'^2 dA, cm^4
+    iyy = np.sum((x0 ** 2 + x0 * x1 + x1 ** 2) * cr) / 12 - a * cx ** 2
+    ixy = np.sum((x0 * y1 + 2 * x0 * y0 + 2 * x1 * y1 + x1 * y0) * cr) / 24 - a * cx * cy
+    mass = density * a * height * 1e-3
+    rho = mass / a  # kg per cm^2 of footprint
+    hz = mass * height ** 2 / 12
+    inertia = np.array([rho * ixx + hz, rho * iyy + hz, rho * (ixx + iyy), -rho * ixy, 0.0, 0.0]) * CM ** 2
+    return mass, np.array([cx, cy]), inertia
+
+
+# --- the model --------------------------------------------------------------------------------------
+
+def _quat_z(angle):
+    return [math.cos(angle / 2), 0.0, 0.0, math.sin(angle / 2)]
+
+
+def _contact(geom, bits, friction=None):
+    geom.contype, geom.conaffinity = bits
+    if friction is not None:
+        geom.friction = [friction, 0.005, 0.0001]
+
+
+def _add_object(spec, i, polygon, cfg):
+    """Free body ``obj{i}`` at the polygon's centroid on the table; None parks a unit cube off-table."""
+    if polygon is None:
+        polygon = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float) + [-_PARK / CM * (i + 1), -_PARK / CM]
+    mass, c, inertia = prism_inertia(polygon, cfg.height, cfg.density)
+    body = spec.worldbody.add_body(name=f"obj{i}", pos=[c[0] * CM, c[1] * CM, 0.0])
+    body.add_freejoint()
+    body.explicitinertial = True
+    body.mass, body.ipos, body.fullinertia = mass, [0.0, 0.0, cfg.height * CM / 2], inertia
+    boxes = object_boxes(polygon, cfg.boxes_per_object)
+    for k in range(cfg.boxes_per_object):
+        g = body.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, name=f"obj{i}_box{k}")
+        if k < len(boxes):
+            bx, by, ang, hu, hv = boxes[k]
+            g.pos = [(bx - c[0]) * CM, (by - c[1]) * CM, cfg.height * CM / 2]
+            g.quat, g.size = _quat_z(ang), [hu * CM, hv * CM, cfg.height * CM / 2]
+        else:
+            g.pos, g.size = [0.0, 0.0, -_PAD_DEPTH], [0.5 * CM] * 3
+        _contact(g, _OBJECT, cfg.object_friction)
+        g.mass = 0.0
+    for k, (fx, fy) in enumerate(feet(polygon, cfg.feet)):
+        g = body.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, name=f"obj{i}_foot{k}",
+                          pos=[(fx - c[0]) * CM, (fy - c[1]) * CM, _FOOT_RADIUS * CM], size=[_FOOT_RADIUS * CM, 0, 0])
+        _contact(g, _FOOT, cfg.table_friction)
+        g.mass = 0.0
+
+
+def _add_hand(spec, cfg):
+    l, fw, w, hf = cfg.finger_length * CM, cfg.finger_width * CM, cfg.max_opening * CM, cfg.finger_height * CM
+    palm = spec.worldbody.add_body(name="palm", gravcomp=1.0)
+    for name, axis in zip(("x", "y", "z"), np.eye(3)):
+        palm.add_joint(name=name, type=mujoco.mjtJoint.mjJNT_SLIDE, axis=axis, damping=cfg.palm_damping)
+    palm.add_joint(name="yaw", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 0, 1], damping=cfg.palm_damping * CM)
+    g = palm.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, name="palm", pos=[-fw / 2, 0, hf / 2],
+                      size=[fw / 2, w / 2 + fw, hf / 2], mass=cfg.palm_mass)
+    _contact(g, _HAND, cfg.finger_friction)
+    for name, side in (("left", 1.0), ("right", -1.0)):
+        f = palm.add_body(name=name, gravcomp=1.0)
+        f.add_joint(name=name, type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[0, side, 0], damping=cfg.finger_damping,
+                    range=[0.0, w / 2 + 0.5 * CM])
+        g = f.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, name=name, pos=[l / 2, side * fw / 2, hf / 2],
+                       size=[l / 2, fw / 2, hf / 2], mass=cfg.finger_mass)
+        _contact(g, _HAND, cfg.finger_friction)
+    servo = {"x": cfg.palm_kp, "y": cfg.palm_kp, "z": cfg.palm_kp, "yaw": cfg.palm_kp * CM,
+             "left": cfg.finger_kp, "right": cfg.finger_kp}
+    for name in HAND_JOINTS:
+        a = spec.add_actuator(name=name, target=name, trntype=mujoco.mjtTrn.mjTRN_JOINT)
+        a.set_to_position(kp=servo[name])
+        if name in ("left", "right"):
+            a.forcelimited, a.forcerange = True, [-cfg.grip_force, cfg.grip_force]
+        elif name == "z":
+            a.forcelimited, a.forcerange = True, [-cfg.press_force, cfg.press_force]
+
+
+def build(objects, cfg) -> mujoco.MjModel:
+    """Compile the world for one trial.
+
+    Args:
+      objects: list of at most ``cfg.max_objects`` checked CCW polygons ``[n, 2]`` (retina units).
+      cfg: a ``sim.TrialConfig``.
+    Returns:
+      ``MjModel`` with the hand's six joints first (``HAND_JOINTS``), then one free joint per object
+      slot; padded to ``cfg.max_objects`` objects of ``cfg.boxes_per_object`` boxes and ``cfg.feet``
+      feet.
+    """
+    spec = mujoco.MjSpec()
+    spec.option.timestep = cfg.dt
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    spec.option.solver = mujoco.mjtSolver.mjSOL_NEWTON
+    spec.option.iterations, spec.option.ls_iterations = cfg.iterations, cfg.ls_iterations
+    spec.add_numeric(name="max_geom_pairs", data=[cfg.max_geom_pairs])
+    table = spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_PLANE, name="table", size=[0, 0, 0.05])
+    _contact(table, _TABLE, cfg.table_friction)
+    _add_hand(spec, cfg)
+    for i in range(cfg.max_objects):
+        _add_object(spec, i, objects[i] if i < len(objects) else None, cfg)
+    return spec.compile()
