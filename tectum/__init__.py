@@ -1,6 +1,14 @@
-"""tectum: a visual grasp reflex as a parallel neural sheet (after R. L. Didday)."""
+"""tectum: a visual grasp reflex as a parallel neural sheet (after R. L. Didday, "Thoughts about a
+visual guided grasp reflex").
+
+Public face: ``ReflexConfig``, ``GraspCommand``, ``reflex``, ``sheets``, ``validate``, ``rasterise``
+and the submodules ``serial`` (the paper's own serial organisation) and ``hand`` (hand geometry and the
+soundness test).
+"""
+from tectum import hand
 from tectum.config import ReflexConfig
 from tectum.motor import GraspCommand
 from tectum.raster import rasterise
+from tectum.reflex import Sheets, reflex, sheets, validate
 
-__all__ = ["ReflexConfig", "GraspCommand", "rasterise"]
+__all__ = ["ReflexConfig", "GraspCommand", "Sheets", "reflex", "sheets", "validate", "rasterise", "hand"]

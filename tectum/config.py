@@ -34,6 +34,7 @@ class ReflexConfig:
       temperature: the soft winner-take-all's temperature, relative to the strongest region.
       bias_turn: awkwardness cost of turning the hand half a circle from the start pose.
       bias_reach: awkwardness cost of moving the palm across the whole retina.
+      clearance: how far the fingers open beyond the object's estimated width, on each side.
       min_strength: class c excitation below which nothing counts as graspable (``valid=False``).
       start_pose: the hand's resting ``(x, y, theta)`` in retina units and radians; ``None`` means
         CONVENTIONS.md's default for whatever retina it meets, ``(W, H / 2, pi)``.
@@ -50,6 +51,7 @@ class ReflexConfig:
     temperature: Any = 0.05
     bias_turn: Any = 1.0
     bias_reach: Any = 1.0
+    clearance: Any = 1.0
     min_strength: Any = 1e-3
     start_pose: Optional[Any] = None
 

@@ -23,3 +23,64 @@ class GraspCommand(NamedTuple):
     width: jnp.ndarray
     strength: jnp.ndarray
     valid: jnp.ndarray
+
+
+_EPS = 1e-12
+
+
+def _safe_div(num, den):
+    ok = den > _EPS
+    return jnp.where(ok, num / jnp.where(ok, den, 1.0), 0.0)
+
+
+def motor_command(c, d, e, membership, strength, config):
+    """Firing-weighted averages within the chosen region: the motor command.
+
+    Paper: "The hand position and orientation command is obtained by computing the sum of the x and y
+    coordinates and angle for each class e cell in the region weighted by the firing rate of each
+    cell. It is this weighting process which allows the determination of position and angle to a
+    greater precision than the spacing of the cells. The command for finger width is computed in a
+    similar manner from class d and class e cells within the chosen region."
+
+    Our reading, with the choices the paper leaves open:
+      * weights are class c firing times membership of the chosen region (c is the concurrence of
+        that cell's d and e, so this weighs e cells by the left finger's room too);
+      * angle: the weighted mean of unit vectors ``(cos theta_k, sin theta_k)``;
+      * each d (e) cell reports room for the left (right) finger at its opening ``o``; the d- (e-)
+        weighted mean opening ``o_L`` (``o_R``) is the middle of the free gap between the object
+        and the fully open finger. So ``o_L - o_R`` is the object's offset from the cell's centre
+        line (the hand centres on the object by it) and ``2 (o_L + o_R) - max_opening`` is the
+        object's width; the hand opens to that width plus ``clearance`` on each side, at most
+        ``max_opening``;
+      * position: the weighted mean of the cells' slot centres (their receptive fields' centres,
+        where the object is), and the palm then stands half a finger length behind it along the
+        mean angle. Averaging palms instead would pull the hand onto a small object that is
+        approached from several angles (the paper's warning); averaging what the hand holds does not.
+
+    Args:
+      c: ``[K, H, W]``; d, e: ``[n_openings, K, H, W]``; membership: ``[K, H, W]`` in [0, 1].
+      strength: scalar, the chosen region's biased firing.
+    Returns:
+      ``GraspCommand`` of scalars (``valid`` is left to the caller).
+    """
+    from tectum.concurrence import openings
+
+    k, h, w = c.shape
+    th = jnp.arange(k) * (2 * jnp.pi / k)
+    cos, sin = jnp.cos(th)[:, None, None], jnp.sin(th)[:, None, None]
+    o = jnp.asarray(openings(config), jnp.float32)[:, None, None, None]
+    o_left = _safe_div(jnp.sum(d * o, 0), jnp.sum(d, 0))
+    o_right = _safe_div(jnp.sum(e * o, 0), jnp.sum(e, 0))
+    shift = o_left - o_right
+    gx = (jnp.arange(w) + 0.5)[None, None, :] - shift * sin
+    gy = (jnp.arange(h) + 0.5)[None, :, None] + shift * cos
+    wgt = c * membership
+    total = jnp.sum(wgt)
+    mean = lambda v: _safe_div(jnp.sum(wgt * v), total)
+    theta = jnp.arctan2(mean(sin), mean(cos))
+    half_l = config.finger_length / 2
+    x = mean(gx) - half_l * jnp.cos(theta)
+    y = mean(gy) - half_l * jnp.sin(theta)
+    held = jnp.clip(mean(2 * (o_left + o_right) - config.max_opening), 0.0, config.max_opening)
+    width = jnp.minimum(held + 2 * config.clearance, config.max_opening)
+    return GraspCommand(x, y, theta, width, strength, total > 0)
