@@ -16,7 +16,7 @@ and poor agreement with native); pyramidal cones; implicitfast with joint dampin
 stable. Contacts: feet-table (12 sphere-plane contacts, cheap) and hand-object boxes (box-box, 4
 contacts a pair); ``max_geom_pairs`` keeps the nearest ``max_geom_pairs`` hand-box pairs by bounding
 sphere, so the box-box budget is ``4 * max_geom_pairs`` contacts whatever the scene. A step where more
-hand-box pairs than that have overlapping bounding spheres sets ``overflow`` (a contact may have been
+hand-box pairs than that may touch (``_maybe_touching``) sets ``overflow`` (a contact may have been
 dropped) and makes the trial unstable. On a GPU the same call runs there; ``impl="warp"`` would replace
 the fixed-size contact list with ``naconmax``/``njmax`` budgets and native-like collision functions.
 
@@ -213,6 +213,26 @@ def _hand_box_pairs(model, cfg):
     return np.array([(h, b) for h in hand for b in boxes])
 
 
+_NEAR = 0.001  # m: boxes closer than this count as touching for the contact budget
+
+
+def _maybe_touching(m, d, pairs):
+    """``[p]`` bool: the pair's boxes are within ``_NEAR`` of each other, by the separating axis test
+    on the 15 axes of two oriented boxes. Exact where MJX's own ranking uses bounding spheres."""
+    a, b = pairs[:, 0], pairs[:, 1]
+    ra, rb = d.geom_xmat[a], d.geom_xmat[b]  # columns are the boxes' axes
+    ha, hb = m.geom_size[a], m.geom_size[b]
+    t = d.geom_xpos[b] - d.geom_xpos[a]
+    ax_a, ax_b = jnp.swapaxes(ra, 1, 2), jnp.swapaxes(rb, 1, 2)  # [p, 3 axes, 3]
+    cross = jnp.cross(ax_a[:, :, None], ax_b[:, None, :]).reshape(-1, 9, 3)
+    axes = jnp.concatenate([ax_a, ax_b, cross], 1)  # [p, 15, 3]
+    reach_a = jnp.sum(jnp.abs(jnp.einsum("pkx,pix->pki", axes, ax_a)) * ha[:, None], -1)
+    reach_b = jnp.sum(jnp.abs(jnp.einsum("pkx,pix->pki", axes, ax_b)) * hb[:, None], -1)
+    apart = jnp.abs(jnp.einsum("pkx,px->pk", axes, t))
+    separated = apart > reach_a + reach_b + _NEAR * jnp.linalg.norm(axes, axis=-1)
+    return ~jnp.any(separated, 1)
+
+
 def _mjx_trial(base, pairs, cfg, fields, qpos, ctrl):
     """One trial: final qpos ``[nq]``, finite, overflow, palm z after descending (m)."""
     m = base.tree_replace(fields)
@@ -224,8 +244,7 @@ def _mjx_trial(base, pairs, cfg, fields, qpos, ctrl):
         d, finite, overflow, z_close = carry
         t, u = inp
         d = mjx.step(m, d.replace(ctrl=u))
-        pos = d.geom_xpos[pairs]
-        near = jnp.linalg.norm(pos[:, 0] - pos[:, 1], axis=-1) < m.geom_rbound[pairs].sum(-1)
+        near = _maybe_touching(m, d, pairs)
         finite = finite & jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))
         overflow = overflow | (jnp.sum(near) > cfg.max_geom_pairs)
         z_close = jnp.where(t == close_at - 1, d.qpos[2], z_close)
@@ -246,8 +265,17 @@ def _mjx_program(cfg):
     return jax.jit(run)
 
 
+@functools.lru_cache(maxsize=None)
+def _base_model(cfg):
+    """The MJX model every batch starts from: all object slots parked. It must be the same object for
+    every batch, since its numpy (trace-time) fields key the compiled program."""
+    m = world.build([], cfg)
+    m.geom_sameframe[:] = 0
+    return mjx.put_model(m)
+
+
 def _run_mjx(models, qpos, ctrl, cfg):
-    base = mjx.put_model(models[0])
+    base = _base_model(cfg)
     fields = {k: jnp.asarray(np.stack([getattr(m, k) for m in models]), jnp.float32) for k in _BATCHED}
     pairs = jnp.asarray(_hand_box_pairs(models[0], cfg))
     out = _mjx_program(cfg)(base, pairs, fields, jnp.asarray(qpos, jnp.float32), jnp.asarray(ctrl, jnp.float32))
