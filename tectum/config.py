@@ -47,12 +47,12 @@ class ReflexConfig:
     n_openings: int = dataclasses.field(default=5, metadata=dict(static=True))
     region_size: int = dataclasses.field(default=5, metadata=dict(static=True))
     region_orients: int = dataclasses.field(default=3, metadata=dict(static=True))
-    inhibition: Any = 4.0
-    temperature: Any = 0.05
+    inhibition: Any = 2.0
+    temperature: Any = 0.002
     bias_turn: Any = 1.0
     bias_reach: Any = 1.0
     clearance: Any = 1.0
-    min_strength: Any = 1e-3
+    min_strength: Any = 1e-9
     start_pose: Optional[Any] = None
 
     def __post_init__(self):

@@ -24,7 +24,7 @@ import numpy as np
 
 from tectum.raster import rasterise
 
-__all__ = ["parts", "rect_polygon", "field_kernel", "footprint", "sound", "Footprint",
+__all__ = ["clear", "parts", "rect_polygon", "field_kernel", "footprint", "sound", "Footprint",
            "FINGER_TOL", "PALM_TOL", "SLOT_MIN", "INNER_MIN"]
 
 # Soundness tolerances, in retina squares of dark area. "Nearly empty": a finger or the palm may
@@ -130,6 +130,12 @@ def footprint(retina, command, max_opening: float = 5.0, finger_length: float = 
         right=overlap(0.0, l, -half - fw, -half, n_l, n_f),
         palm=overlap(-fw, 0.0, -half - fw, half + fw, n_f, n_w),
     )
+
+
+def clear(retina, command, config) -> jnp.ndarray:
+    """The reflex's own veto: the hand of ``command`` would be sound on ``retina`` (``sound`` with
+    the hand of ``config``, a ``ReflexConfig``)."""
+    return sound(retina, command, config.max_opening, config.finger_length, config.finger_width)
 
 
 def sound(retina, command, max_opening: float = 5.0, finger_length: float = 5.0,

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 
 __all__ = ["GraspCommand"]
@@ -33,7 +34,7 @@ def _safe_div(num, den):
     return jnp.where(ok, num / jnp.where(ok, den, 1.0), 0.0)
 
 
-def motor_command(c, d, e, membership, strength, config):
+def motor_command(retina, c, d, e, membership, strength, config):
     """Firing-weighted averages within the chosen region: the motor command.
 
     Paper: "The hand position and orientation command is obtained by computing the sum of the x and y
@@ -57,13 +58,24 @@ def motor_command(c, d, e, membership, strength, config):
         mean angle. Averaging palms instead would pull the hand onto a small object that is
         approached from several angles (the paper's warning); averaging what the hand holds does not.
 
+      * negative information: the hand at the averaged command is checked against the retina
+        through its own footprint (an efference copy read by the same kind of fields as the
+        detectors, ``tectum.hand.footprint``). If a finger or the palm would land on darkness, or
+        the slot would hold nothing, the response is suppressed and the region's most excited
+        cell answers alone; if its hand lands on darkness too, the command is not ``valid``.
+        This is the paper's remedy ("excitation caused by objects not in the chosen region could
+        be used to prevent those motor responses which would bump into other objects"; small
+        objects "picked up from any orientation").
+
     Args:
+      retina: ``[H, W]``, for the footprint check.
       c: ``[K, H, W]``; d, e: ``[n_openings, K, H, W]``; membership: ``[K, H, W]`` in [0, 1].
       strength: scalar, the chosen region's biased firing.
     Returns:
-      ``GraspCommand`` of scalars (``valid`` is left to the caller).
+      ``GraspCommand`` of scalars; ``valid`` says the region fired and the hand's footprint is clear.
     """
     from tectum.concurrence import openings
+    from tectum.hand import clear
 
     k, h, w = c.shape
     th = jnp.arange(k) * (2 * jnp.pi / k)
@@ -74,13 +86,22 @@ def motor_command(c, d, e, membership, strength, config):
     shift = o_left - o_right
     gx = (jnp.arange(w) + 0.5)[None, None, :] - shift * sin
     gy = (jnp.arange(h) + 0.5)[None, :, None] + shift * cos
-    wgt = c * membership
-    total = jnp.sum(wgt)
-    mean = lambda v: _safe_div(jnp.sum(wgt * v), total)
-    theta = jnp.arctan2(mean(sin), mean(cos))
+    held = 2 * (o_left + o_right) - config.max_opening
     half_l = config.finger_length / 2
-    x = mean(gx) - half_l * jnp.cos(theta)
-    y = mean(gy) - half_l * jnp.sin(theta)
-    held = jnp.clip(mean(2 * (o_left + o_right) - config.max_opening), 0.0, config.max_opening)
-    width = jnp.minimum(held + 2 * config.clearance, config.max_opening)
-    return GraspCommand(x, y, theta, width, strength, total > 0)
+
+    def command(wgt):
+        total = jnp.sum(wgt)
+        mean = lambda v: _safe_div(jnp.sum(wgt * v), total)
+        theta = jnp.arctan2(mean(sin), mean(cos))
+        x = mean(gx) - half_l * jnp.cos(theta)
+        y = mean(gy) - half_l * jnp.sin(theta)
+        width = jnp.minimum(jnp.clip(mean(held), 0.0, None) + 2 * config.clearance, config.max_opening)
+        return GraspCommand(x, y, theta, width, strength, total > 0)
+
+    region = c * membership
+    averaged = command(region)
+    best = command(jax.nn.one_hot(jnp.argmax(region), region.size).reshape(region.shape) * region)
+    ok_avg = averaged.valid & clear(retina, averaged, config)
+    ok_best = best.valid & clear(retina, best, config)
+    out = jax.tree_util.tree_map(lambda a, b: jnp.where(ok_avg, a, jnp.where(ok_best, b, a)), averaged, best)
+    return out._replace(valid=ok_avg | ok_best)

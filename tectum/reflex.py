@@ -54,7 +54,7 @@ def _sheets_one(retina: jnp.ndarray, config: ReflexConfig) -> Sheets:
     with jax.named_scope("select"):
         regions, winner, membership, strength = select(c, config)
     with jax.named_scope("motor_command"):
-        cmd = motor_command(c, d, e, membership, strength, config)
+        cmd = motor_command(clean, c, d, e, membership, strength, config)
     valid = finite & cmd.valid & (strength > config.min_strength)
     cmd = cmd._replace(valid=valid)
     return Sheets(a, b, d, e, c, regions, winner, membership, cmd)
