@@ -1,0 +1,189 @@
+"""Pictures of a grasp trial: PNG frames (before, grasp, lift) and an animated GIF, rendered offscreen.
+
+The trial is replayed in native MuJoCo on the same model and controls as ``sim.grasp_trials`` (the
+referee engine; MJX agrees with it on 95-98% of trials, sim/trials.py), recording every state, and
+drawn by ``mujoco.Renderer``.
+
+Headless rendering. On Linux with no display (``DISPLAY`` and ``WAYLAND_DISPLAY`` unset) and no
+``MUJOCO_GL`` chosen by the user, rendering uses EGL, which Mesa serves without a GPU or a screen
+(surfaceless platform, llvmpipe software rasteriser). Debian/Ubuntu packages: ``libegl1
+libegl-mesa0 libgl1-mesa-dri libopengl0`` (``.ci/run`` installs them). ``MUJOCO_GL`` is read when
+``mujoco`` is first imported, which ``sim`` does before this module runs, so ``_headless_gl`` points
+MuJoCo's context class at EGL itself; an explicit ``MUJOCO_GL`` (``egl``, ``osmesa``, ``glfw``) is
+always respected.
+"""
+from __future__ import annotations
+
+import os
+import platform
+from pathlib import Path
+from typing import NamedTuple
+
+import mujoco
+import numpy as np
+
+from sim import trials, world
+from sim.trials import TrialConfig
+
+__all__ = ["Trajectory", "simulate", "render", "key_frames", "save", "KEY_FRAMES"]
+
+KEY_FRAMES = ("before", "grasp", "lift")
+_TABLE_RGBA = (0.86, 0.84, 0.80, 1.0)
+_HAND_RGBA = (0.95, 0.55, 0.15, 1.0)
+_OBJECT_RGBA = ((0.75, 0.15, 0.15, 1.0), (0.15, 0.35, 0.75, 1.0), (0.2, 0.6, 0.25, 1.0))
+
+
+def _headless_gl():
+    """Make ``mujoco.Renderer`` use EGL when there is no display and the user chose no backend."""
+    if os.environ.get("MUJOCO_GL") or platform.system() != "Linux":
+        return
+    if os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"):
+        return
+    os.environ["MUJOCO_GL"] = "egl"
+    from mujoco.rendering.classic import gl_context
+
+    try:
+        from mujoco.egl import GLContext
+    except ImportError as e:  # PyOpenGL already bound to another platform, or no libEGL
+        raise RuntimeError("headless rendering needs EGL (apt-get install libegl1 libegl-mesa0 "
+                           f"libgl1-mesa-dri libopengl0), or set MUJOCO_GL=osmesa: {e}") from None
+    gl_context.GLContext = GLContext
+
+
+class Trajectory(NamedTuple):
+    """A replayed trial. model: the trial's ``MjModel``; qpos: ``[n_steps + 1, nq]`` states from the
+    start; object_z: ``[n_steps + 1, n_objects]`` each object's height above its start, cm;
+    phases: step index of each of ``KEY_FRAMES``; command: ``(x, y, theta, width)``; objects: the
+    polygons."""
+    model: mujoco.MjModel
+    qpos: np.ndarray
+    object_z: np.ndarray
+    phases: dict
+    command: np.ndarray
+    objects: list
+
+
+def simulate(objects, command, config: TrialConfig = TrialConfig()) -> Trajectory:
+    """Replay one grasp trial in native MuJoCo, keeping every state.
+
+    Args:
+      objects: list of CCW polygons ``[m, 2]`` (retina units = cm), as for ``sim.grasp_trials``.
+      command: ``(x, y, theta, width)`` in cm and radians, or a ``GraspCommand`` of scalars.
+    Returns:
+      ``Trajectory``.
+    Raises:
+      ValueError: bad objects (as ``grasp_trials``) or a command the hand cannot take.
+    """
+    polys = trials._check_objects([objects], config)[0]
+    if hasattr(command, "theta"):
+        command = [float(np.asarray(getattr(command, k))) for k in ("x", "y", "theta", "width")]
+    cmd, ok = trials._commands(np.asarray(command, np.float64).reshape(1, 4), 1, config)
+    if not ok[0]:
+        raise ValueError(f"command {tuple(command)} is not finite or its width is outside (0, {config.max_opening}]")
+    model = world.build(polys, config)
+    qpos0 = trials._initial_qpos(model, cmd[0], config)
+    ctrl = trials._controls(cmd[0], config)
+    data = mujoco.MjData(model)
+    data.qpos[:] = qpos0
+    data.ctrl[:] = ctrl[0]
+    mujoco.mj_forward(model, data)
+    qpos = [data.qpos.copy()]
+    for u in ctrl:
+        data.ctrl[:] = u
+        mujoco.mj_step(model, data)
+        qpos.append(data.qpos.copy())
+    qpos = np.asarray(qpos)
+    z = 6 + 7 * np.arange(len(polys)) + 2
+    object_z = (qpos[:, z] - qpos[:1, z]) / world.CM
+    closed = config.steps_descend + config.steps_settle + config.steps_close
+    phases = {"before": 0, "grasp": closed, "lift": config.n_steps}
+    return Trajectory(model, qpos, object_z, phases, cmd[0], polys)
+
+
+def _colour(model, n_objects):
+    """Colours for the picture; feet and the padding's parked boxes are hidden."""
+    rgba = model.geom_rgba
+    for g in range(model.ngeom):
+        name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) or ""
+        if name == "table":
+            rgba[g] = _TABLE_RGBA
+        elif name in ("palm", "left", "right"):
+            rgba[g] = _HAND_RGBA
+        elif name.startswith("obj"):
+            i = int(name[3:name.index("_")])
+            used = i < n_objects and "_box" in name and model.geom_pos[g, 2] > -1.0
+            rgba[g] = _OBJECT_RGBA[i % len(_OBJECT_RGBA)] if used else (0, 0, 0, 0)
+
+
+def _camera(traj, distance, elevation):
+    cam = mujoco.MjvCamera()
+    cam.type = mujoco.mjtCamera.mjCAMERA_FREE
+    centre = np.mean([p.mean(0) for p in traj.objects], 0) * world.CM
+    cam.lookat[:] = [centre[0], centre[1], 0.06]  # between the table and the lifted object
+    cam.distance = distance
+    cam.elevation = elevation
+    # from the fingertips' side and a little across: the object in front of the hand, both fingers seen
+    cam.azimuth = np.degrees(traj.command[2]) + 130.0
+    return cam
+
+
+def render(traj: Trajectory, steps=None, width: int = 320, height: int = 240, distance: float = 0.33,
+           elevation: float = -30.0) -> np.ndarray:
+    """Frames ``[n, height, width, 3]`` (uint8) of ``traj`` at ``steps`` (default: every 4th step and
+    the last), from a camera looking at the objects obliquely to the hand's approach."""
+    _headless_gl()
+    model = traj.model
+    _colour(model, len(traj.objects))
+    model.vis.headlight.ambient[:] = 0.45  # the model has no lights of its own
+    model.vis.headlight.diffuse[:] = 0.6
+    if steps is None:
+        steps = list(range(0, len(traj.qpos), 4)) + ([len(traj.qpos) - 1] if (len(traj.qpos) - 1) % 4 else [])
+    data = mujoco.MjData(model)
+    cam = _camera(traj, distance, elevation)
+    renderer = mujoco.Renderer(model, height, width)
+    try:
+        out = []
+        for t in steps:
+            data.qpos[:] = traj.qpos[t]
+            mujoco.mj_forward(model, data)
+            renderer.update_scene(data, camera=cam)
+            out.append(renderer.render().copy())
+    finally:
+        renderer.close()
+    return np.stack(out)
+
+
+def key_frames(traj: Trajectory, **kw) -> dict:
+    """``{"before", "grasp", "lift"}`` -> frame ``[height, width, 3]`` uint8."""
+    imgs = render(traj, [traj.phases[k] for k in KEY_FRAMES], **kw)
+    return dict(zip(KEY_FRAMES, imgs))
+
+
+def save(objects, command, out_stem, config: TrialConfig = TrialConfig(), every: int = 4,
+         frame_ms: int = 40, **kw) -> dict:
+    """Replay and render one trial: ``{stem}_before.png``, ``{stem}_grasp.png``, ``{stem}_lift.png``
+    and the animated ``{stem}.gif`` (every ``every``-th step, ``frame_ms`` per frame, the last frame
+    held).
+
+    Returns:
+      ``{"before": path, "grasp": path, "lift": path, "gif": path, "lift_cm": the most-lifted
+      object's final rise}``.
+    """
+    from PIL import Image
+
+    traj = simulate(objects, command, config)
+    stem = Path(out_stem)
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    keys = [traj.phases[k] for k in KEY_FRAMES]
+    steps = sorted(set(range(0, len(traj.qpos), every)) | set(keys))
+    imgs = render(traj, steps, **kw)
+    out = {}
+    for k, t in zip(KEY_FRAMES, keys):
+        out[k] = str(stem.with_name(f"{stem.name}_{k}.png"))
+        Image.fromarray(imgs[steps.index(t)]).save(out[k])
+    frames = [Image.fromarray(f) for f in imgs]
+    durations = [frame_ms] * (len(frames) - 1) + [1000]
+    out["gif"] = str(stem.with_name(f"{stem.name}.gif"))
+    frames[0].save(out["gif"], save_all=True, append_images=frames[1:], duration=durations, loop=0)
+    out["lift_cm"] = float(traj.object_z[-1].max())
+    return out
