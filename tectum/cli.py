@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -218,6 +219,7 @@ class _Progress:
 
 
 def cmd_evaluate(args):
+    import jax
     import numpy as np
 
     import tectum
@@ -230,6 +232,8 @@ def cmd_evaluate(args):
         raise UserError(f"unknown families {unknown}; choose from {', '.join(scenes.FAMILIES)}")
     if args.n < 1 or args.batch < 1:
         raise UserError("--n and --batch must be positive")
+    # MJX compiles one program per batch shape (15-25 s); a persistent cache makes reruns quick
+    jax.config.update("jax_compilation_cache_dir", os.path.expanduser("~/.cache/tectum-jax"))
     config = TrialConfig()
     sc = [s for i, f in enumerate(fams) for s in scenes.generate(f, args.n, seed=args.seed + i)]
     cmd = tectum.reflex(np.stack([s.retina for s in sc]).astype(np.float32))

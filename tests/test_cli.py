@@ -1,0 +1,164 @@
+"""The ``tectum`` command line: demo, grasp (on pictures drawn by Pillow, not by the project), evaluate,
+bad input and --help."""
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from PIL import Image, ImageDraw, ImageFilter
+
+from tectum import cli
+from tectum.image import area_resample, load_retina, pad_square
+
+PX = 10  # picture pixels per retina unit in the photo-like pictures (640 px wide on a 64 retina)
+
+
+def _photo(path, shapes, size=(640, 410), seed=0, quality=None):
+    """A photo-like top-down picture: a light, slightly shaded and noisy surround, dark shapes with soft
+    edges. ``shapes``: list of ("polygon", points) or ("ellipse", box) in pixels."""
+    rng = np.random.default_rng(seed)
+    w, h = size
+    shade = np.linspace(-8, 8, w)[None, :, None]  # light falling off across the table
+    bg = np.clip(rng.normal(222, 5, (h, w, 3)) + shade, 0, 255).astype(np.uint8)
+    im = Image.fromarray(bg)
+    d = ImageDraw.Draw(im)
+    for kind, geom in shapes:
+        getattr(d, kind)(geom, fill=(45, 40, 55))
+    im = im.filter(ImageFilter.GaussianBlur(1.2))
+    if quality:
+        im.save(path, quality=quality)
+    else:
+        im.save(path)
+    return path
+
+
+# A bar about 3 units wide and 23 long, tilted a little, and a disc too wide for the hand.
+BAR = ("polygon", [(100, 150), (330, 120), (334, 150), (104, 180)])
+DISC = ("ellipse", [420, 250, 560, 380])
+
+
+def _run(argv, capsys):
+    code = cli.main(argv)
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def _one_line_error(err):
+    assert "Traceback" not in err
+    lines = [l for l in err.splitlines() if l.strip()]
+    assert len(lines) == 1, err
+    assert lines[0].startswith("tectum ")
+
+
+def test_demo_writes_its_figures(tmp_path, capsys):
+    code, out, _ = _run(["demo", "--out", str(tmp_path)], capsys)
+    assert code == 0
+    names = {p.name for p in tmp_path.glob("*.png")}
+    assert "fig3_receptive_fields.png" in names
+    for scene in ("fig4", "fig5", "fig6"):
+        for part in ("retina", "a", "b", "c", "region", "hand"):
+            assert f"{scene}_{part}.png" in names
+    for p in tmp_path.glob("*.png"):
+        assert Image.open(p).size[0] > 100
+    rows = json.loads((tmp_path / "commands.json").read_text())
+    assert set(rows) == {"fig4", "fig5", "fig6"}
+    assert all(r["valid"] and r["excited_c_in_region"] > 0 for r in rows.values())
+    assert "fig4" in out and "eleven" in out
+
+
+@pytest.mark.parametrize("fmt, size", [("png", 64), ("jpg", 64), ("png", 37)])
+def test_grasp_on_a_photo_like_picture(tmp_path, capsys, fmt, size):
+    pic = _photo(tmp_path / f"table.{fmt}", [BAR, DISC], quality=80 if fmt == "jpg" else None)
+    code, out, err = _run(["grasp", str(pic), "--size", str(size), "--out", str(tmp_path)], capsys)
+    assert code == 0, err
+    rec = json.loads((tmp_path / "table_command.json").read_text())
+    assert rec["valid"] and rec["retina_size"] == size
+    assert (tmp_path / "table_grasp.png").exists()
+    # the hand takes the bar (the disc is 14 units across), at one of its ends, along its axis
+    col, row = rec["palm_pixel"]["column"], rec["palm_pixel"]["row"]
+    ends = [(np.array([332, 135]), 0.0), (np.array([102, 165]), math.pi)]  # pixel, axis direction
+    dist = [np.hypot(col - e[0], row - e[1]) for e, _ in ends]
+    assert min(dist) < 3 * PX * 64 / size
+    axis = math.atan2(30, 230)  # the bar rises 30 px over 230 px: in retina y (up) that is +7.4 degrees
+    along = [abs(math.remainder(rec["theta"] - (a + math.pi + axis), 2 * math.pi)) for _, a in ends]
+    assert along[int(np.argmin(dist))] < math.radians(20)
+
+
+def test_grasp_invert(tmp_path, capsys):
+    pic = _photo(tmp_path / "dark.png", [BAR])
+    inverted = Image.fromarray(255 - np.asarray(Image.open(pic)))
+    inverted.save(tmp_path / "light.png")
+    code, _, err = _run(["grasp", str(tmp_path / "light.png"), "--size", "64", "--invert", "--out",
+                         str(tmp_path)], capsys)
+    assert code == 0, err
+    plain = load_retina(pic, 64).retina
+    assert np.allclose(load_retina(tmp_path / "light.png", 64, invert=True).retina, plain, atol=0.02)
+
+
+def test_grasp_bad_input(tmp_path, capsys):
+    (tmp_path / "junk.png").write_bytes(b"not a picture at all")
+    Image.new("RGB", (120, 90), (230, 230, 230)).save(tmp_path / "blank.png")
+    disc = _photo(tmp_path / "disc.png", [("ellipse", [100, 50, 400, 350])])
+    for path, code, words in [(tmp_path / "junk.png", 2, "cannot read"),
+                              (tmp_path / "missing.png", 2, "no such file"),
+                              (tmp_path / "blank.png", 2, "empty image"),
+                              (disc, 1, "nothing graspable")]:
+        got, _, err = _run(["grasp", str(path), "--size", "64", "--out", str(tmp_path)], capsys)
+        assert got == code, err
+        _one_line_error(err)
+        assert words in err
+    got, _, err = _run(["grasp", str(disc), "--size", "4"], capsys)
+    assert got == 2 and "--size" in err
+
+
+def test_no_traceback_from_the_console_entry():
+    r = subprocess.run([sys.executable, "-m", "tectum.cli", "grasp", "/nonexistent/picture.png"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2
+    _one_line_error(r.stderr)
+
+
+@pytest.mark.parametrize("sub", [[], ["demo"], ["grasp"], ["evaluate"]])
+def test_help(sub, capsys):
+    with pytest.raises(SystemExit) as e:
+        cli.main(sub + ["--help"])
+    assert e.value.code == 0
+    out = capsys.readouterr().out
+    assert "usage: tectum" in out
+    for word in {"demo": ["--out"], "grasp": ["--size", "--invert", "--out"],
+                 "evaluate": ["--n", "--families", "--engine", "--save-failures"]}.get(sub[0] if sub else "", []):
+        assert word in out
+
+
+def test_evaluate_native_with_failures(tmp_path, capsys):
+    summary = tmp_path / "summary.json"
+    code, out, err = _run(["evaluate", "--n", "2", "--families", "bar", "too_wide", "--engine", "native",
+                           "--batch", "3", "--json", str(summary), "--save-failures", str(tmp_path / "f")],
+                          capsys)
+    assert code == 0, err
+    res = json.loads(summary.read_text())["families"]
+    assert res["bar"]["trials"] == 2 and res["all"]["trials"] == 4
+    assert res["too_wide"]["success"] == 0.0
+    assert "too_wide" in out and "trials" in err  # the table on stdout, the progress bar on stderr
+    assert len(list((tmp_path / "f").glob("too_wide_*_retina.png"))) == 2
+
+
+def test_evaluate_bad_family(capsys):
+    code, _, err = _run(["evaluate", "--n", "1", "--families", "spoon"], capsys)
+    assert code == 2
+    _one_line_error(err)
+
+
+def test_area_resample_is_exact():
+    rng = np.random.default_rng(1)
+    d = rng.random((37, 37))
+    for size in (5, 10, 37, 50):
+        r = area_resample(d, size)
+        assert r.shape == (size, size)
+        assert r.mean() == pytest.approx(d.mean(), rel=1e-12)  # area is conserved
+    blocks = rng.random((40, 40))
+    assert np.allclose(area_resample(blocks, 8), blocks.reshape(8, 5, 8, 5).mean((1, 3)))
+    sq, (left, top) = pad_square(np.ones((10, 30)))
+    assert sq.shape == (30, 30) and (left, top) == (0, 10) and sq.sum() == 300
