@@ -9,7 +9,11 @@ holds. ``success``: the command was well formed, the simulation stable, some obj
 One compiled program per (config, batch size): every model has the same topology (``sim.world``) and
 the scene enters only through batched model fields (``_BATCHED``), per trial inside
 ``jax.lax.map(..., batch_size=config.map_batch)``. The map, not one vmap of the whole batch, because a
-1024-wide vmap of the Newton solver's Cholesky deadlocked the CPU (shared/notes/MJX.md).
+1024-wide vmap of the Newton solver's Cholesky deadlocked the CPU (shared/notes/MJX.md); with this model
+64- and 256-wide chunks deadlocked too on the 2-core CPU (all threads asleep), 32 ran.
+
+Measured (2-core CPU, shared and loaded): on 32 reflex grasps (bars, ellipses, L, lobed blobs) MJX and
+native agreed on 31; a batch of 128 bar scenes took 27 s warm (model building included), 93 s cold.
 
 Solver and budget, for speed on the CPU: Newton, 4 iterations and 6 line-search steps (1-2 gave NaNs
 and poor agreement with native); pyramidal cones; implicitfast with joint damping so dt = 4 ms stays
@@ -90,7 +94,7 @@ class TrialConfig:
     steps_close: int = 40  # 0.16 s: fingers cross 2.5 cm at 25 cm/s and squeeze
     steps_lift: int = 80  # 0.32 s: 10 cm at 31 cm/s, slow enough that the grip is quasi-static
     steps_hold: int = 30  # 0.12 s: a slipping object shows it
-    map_batch: int = 256  # trials per vmap inside lax.map (the 1024-vmap deadlock, MJX.md)
+    map_batch: int = 32  # trials per vmap inside lax.map: 64 and 256 deadlocked this model (MJX.md: 1024)
 
     @property
     def n_steps(self) -> int:
