@@ -1,0 +1,113 @@
+"""What every benchmark program shares: machine and version facts, a progress bar, JSON written
+atomically, the persistent compilation cache."""
+from __future__ import annotations
+
+import json
+import os
+import platform
+import sys
+import time
+
+import jax
+import numpy as np
+
+__all__ = ["machine", "Progress", "write_json", "use_cache", "select_device"]
+
+
+def use_cache(path=None):
+    """Persistent JAX compilation cache (MJX programs take ~20 s to compile on the CPU)."""
+    jax.config.update("jax_compilation_cache_dir", path or os.path.expanduser("~/.cache/tectum-jax"))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
+def select_device(name):
+    """``"cpu"``, ``"gpu"`` or None (JAX's default): makes it the default device; returns the devices
+    of that platform."""
+    if name:
+        devs = jax.devices(name)
+        jax.config.update("jax_default_device", devs[0])
+        return devs
+    return jax.devices()
+
+
+def _version(mod):
+    try:
+        from importlib.metadata import version
+        return version(mod)
+    except Exception:
+        return None
+
+
+def machine(devices=None):
+    devices = devices or jax.devices()
+    cpu = None
+    try:
+        with open("/proc/cpuinfo") as fh:
+            cpu = next((l.split(":", 1)[1].strip() for l in fh if l.startswith("model name")), None)
+    except OSError:
+        pass
+    return {
+        "host": platform.node(),
+        "cpu": cpu or platform.processor(),
+        "cpu_count": os.cpu_count(),
+        "load_average_at_start": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
+        "platform": devices[0].platform,
+        "device_kind": devices[0].device_kind,
+        "device_count": len(devices),
+        "python": sys.version.split()[0],
+        "versions": {m: _version(m) for m in ("jax", "jaxlib", "numpy", "mujoco", "mujoco-mjx", "tectum")},
+        "date": time.strftime("%Y-%m-%d %H:%M:%S %z"),
+    }
+
+
+class Progress:
+    """A one-line progress bar on stderr (no dependency)."""
+
+    def __init__(self, total, label=""):
+        self.total, self.done, self.label, self.t0 = max(total, 1), 0, label, time.perf_counter()
+        self._draw()
+
+    def update(self, k=1, label=None):
+        self.done += k
+        if label is not None:
+            self.label = label
+        self._draw()
+
+    def _draw(self):
+        frac = min(self.done / self.total, 1.0)
+        el = time.perf_counter() - self.t0
+        eta = el / frac - el if frac > 0 else float("nan")
+        bar = "#" * int(30 * frac) + "-" * (30 - int(30 * frac))
+        sys.stderr.write(f"\r[{bar}] {100 * frac:5.1f}% {el:6.0f}s eta {eta:6.0f}s {self.label[:40]:<40}")
+        sys.stderr.flush()
+
+    def close(self):
+        sys.stderr.write("\n")
+
+
+def _plain(o):
+    if isinstance(o, dict):
+        return {str(k): _plain(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_plain(v) for v in o]
+    if isinstance(o, (np.floating, float)):
+        return None if not np.isfinite(o) else float(o)
+    if isinstance(o, np.integer):
+        return int(o)
+    if isinstance(o, np.bool_):
+        return bool(o)
+    if isinstance(o, np.ndarray):
+        return _plain(o.tolist())
+    return o
+
+
+def write_json(path, obj):
+    """Write ``obj`` to ``path`` atomically (a crash mid-write leaves the previous file)."""
+    if not path:
+        return
+    d = os.path.dirname(os.path.abspath(path))
+    os.makedirs(d, exist_ok=True)
+    tmp = path + ".tmp"
+    with open(tmp, "w") as fh:
+        json.dump(_plain(obj), fh, indent=1)
+    os.replace(tmp, path)

@@ -1,0 +1,159 @@
+"""Grasp trials for the benchmarks: models built once per scene and reused by every method, scenes and
+models built in worker processes, and the MJX batch sharded over every local device.
+
+This wraps ``sim.trials`` (its protocol, model and outcome are untouched; the steps of
+``sim.grasp_trials`` are called in the same order) so that:
+
+* ``prepare`` builds each scene's MuJoCo model once; ``run`` then simulates any number of command
+  sets on them (``sim.grasp_trials`` rebuilds the models per call: ~80 ms a scene on the CPU, mostly
+  ``sim.world.object_boxes``, more than a native trial costs).
+* ``run(..., engine="mjx", devices=...)`` shards the batch over a 1-D ``jax.sharding.Mesh``: each
+  device runs ``sim.trials``' own batched program on its slice (``shard_map``), so a trial's numbers
+  are the unsharded run's. The batch is padded with copies of its last trial to a multiple of the
+  device count; the padding is dropped from the result.
+
+Multi-host: the same code runs under ``jax.distributed.initialize()`` on every host; pass
+``devices=jax.devices()`` (all hosts' devices, the mesh spans them) and feed each process the full
+command batch (every process builds the same global arrays; ``jax.make_array_from_process_local_data``
+would let each host build only its part).
+"""
+from __future__ import annotations
+
+import functools
+import multiprocessing as mp
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
+
+from sim import scenes as sim_scenes
+from sim import trials as st
+from sim.trials import TrialConfig, TrialResult
+
+__all__ = ["prepare", "run", "generate", "mesh"]
+
+
+def _build_one(args):
+    polys, cfg = args
+    return st._build([polys], cfg)[0]
+
+
+def _gen_one(args):
+    family, n, seed, build, cfg = args
+    sc = sim_scenes.generate(family, n, seed=seed)
+    models = [st._build([s.polygons], cfg)[0] for s in sc] if build else None
+    return sc, models
+
+
+def _pool(workers):
+    return mp.get_context("fork").Pool(workers)
+
+
+def generate(family, n, seed, cfg=TrialConfig(), workers=1, build=True, block=64):
+    """``(scenes, models)``: ``n`` scenes of ``family`` (``sim.scenes.generate`` in blocks of ``block``
+    with seeds ``seed * 100003 + block index``, so the set does not depend on ``workers``) and their
+    models (None unless ``build``)."""
+    jobs = [(family, min(block, n - k), seed * 100003 + k // block, build, cfg) for k in range(0, n, block)]
+    if workers > 1 and len(jobs) > 1:
+        with _pool(workers) as pool:
+            parts = pool.map(_gen_one, jobs)
+    else:
+        parts = [_gen_one(j) for j in jobs]
+    sc = [s for p in parts for s in p[0]]
+    models = [m for p in parts for m in p[1]] if build else None
+    return sc, models
+
+
+def prepare(objects, cfg=TrialConfig(), workers=1):
+    """Checked objects and one MuJoCo model per scene."""
+    objects = st._check_objects(objects, cfg)
+    if workers > 1 and len(objects) > 8:
+        with _pool(workers) as pool:
+            models = pool.map(_build_one, [(o, cfg) for o in objects], chunksize=16)
+    else:
+        models = st._build(objects, cfg)
+    return objects, models
+
+
+def mesh(devices=None) -> Mesh:
+    """A 1-D mesh ``("trials",)`` over ``devices`` (default: every local device)."""
+    devices = jax.local_devices() if devices is None else list(devices)
+    return Mesh(np.array(devices), ("trials",))
+
+
+@functools.lru_cache(maxsize=None)
+def _sharded_program(cfg, m):
+    program = st._mjx_program(cfg)
+    spec = P("trials")
+    return jax.jit(jax.shard_map(program, mesh=m, in_specs=(P(), P(), spec, spec, spec),
+                                 out_specs=spec, check_vma=False))
+
+
+def _run_mjx_sharded(models, qpos, ctrl, cfg, m):
+    n = len(models)
+    k = m.devices.size
+    pad = (-n) % k
+    idx = np.concatenate([np.arange(n), np.full(pad, n - 1, int)])
+    base = st._base_model(cfg)
+    fields = {f: np.stack([getattr(models[i], f) for i in idx]).astype(np.float32) for f in st._BATCHED}
+    sh = NamedSharding(m, P("trials"))
+    put = lambda a: jax.device_put(jnp.asarray(a, jnp.float32), sh)
+    fields = {f: put(v) for f, v in fields.items()}
+    rep = NamedSharding(m, P())
+    base = jax.device_put(base, rep)
+    pairs = jax.device_put(jnp.asarray(st._hand_box_pairs(models[0], cfg)), rep)
+    out = _sharded_program(cfg, m)(base, pairs, fields, put(qpos[idx]), put(ctrl[idx]))
+    return tuple(np.asarray(o)[:n] for o in out)
+
+
+def run(objects, models, commands, cfg=TrialConfig(), engine="mjx", devices=None, skip_unattempted=True):
+    """``sim.grasp_trials`` on prepared ``(objects, models)``.
+
+    Args:
+      objects, models: from ``prepare`` (or ``generate``).
+      commands: ``[n, 4]`` or a ``GraspCommand`` with leaves ``[n]``.
+      engine: ``"mjx"`` or ``"native"``.
+      devices: for MJX, shard over these (default: every local device; one device runs unsharded,
+        exactly ``sim.trials``' program).
+      skip_unattempted: trials whose command is not attempted (invalid, non-finite, out of range) are
+        not simulated; they fail, as ``sim.grasp_trials`` would have them (it parks the hand off the
+        table). Their ``lift`` is 0 and ``stable`` True.
+    Returns:
+      ``TrialResult``.
+    """
+    n = len(objects)
+    if isinstance(commands, tuple) and hasattr(commands, "theta"):
+        commands = jax.tree_util.tree_map(np.asarray, commands)
+    cmd, attempted = st._commands(commands, n, cfg)
+    sel = np.flatnonzero(attempted) if skip_unattempted else np.arange(n)
+    out = _empty(n, cfg)
+    if len(sel) == 0:
+        return out._replace(attempted=attempted)
+    sub_models = [models[i] for i in sel]
+    qpos = np.stack([st._initial_qpos(models[i], cmd[i], cfg) for i in sel])
+    ctrl = np.stack([st._controls(cmd[i], cfg) for i in sel])
+    if engine == "native":
+        raw = st._run_native(sub_models, qpos, ctrl, cfg)
+    elif engine == "mjx":
+        m = mesh(devices)
+        raw = (st._run_mjx(sub_models, qpos, ctrl, cfg) if m.devices.size == 1
+               else _run_mjx_sharded(sub_models, qpos, ctrl, cfg, m))
+    else:
+        raise ValueError(f"engine must be 'mjx' or 'native', got {engine!r}")
+    res = st._outcome([objects[i] for i in sel], qpos, *raw, attempted[sel], cfg)
+    merged = {}
+    for f in TrialResult._fields:
+        full = np.array(getattr(out, f))
+        full[sel] = getattr(res, f)
+        merged[f] = full
+    merged["attempted"] = attempted
+    return TrialResult(**merged)
+
+
+def _empty(n, cfg):
+    return TrialResult(success=np.zeros(n, bool), lift=np.zeros(n), stable=np.ones(n, bool),
+                       attempted=np.zeros(n, bool), held=np.zeros(n, int), object_pose=np.zeros((n, 7)),
+                       gap=np.zeros(n), blocked=np.zeros(n, bool), overflow=np.zeros(n, bool),
+                       finite=np.ones(n, bool))

@@ -1,0 +1,297 @@
+"""Grasp quality against the baselines: geometric soundness, trial success, grasps "between" objects,
+and compute per grasp, for every scene family and every method of ``bench.baselines``.
+
+  python -m bench.success                        # 2048 scenes a family, every family
+  python -m bench.success --quick                # < 2 minutes on a 2-core CPU
+  python -m bench.success --n 256 --engine native --json out/success.json
+
+Per family and method (every rate over all scenes of the family; a command that is not ``valid``
+counts as unsound, unsuccessful and not between):
+  soundness   ``tectum.hand.sound`` on the scene's retina.
+  success     the grasp trial (``sim.trials`` protocol) succeeded; ``engine`` says MJX or native MuJoCo.
+  empty_slot  an attempted command whose slot holds less than ``SLOT_MIN`` (one square) of darkness.
+  between     (scenes of >= 2 objects) an empty slot whose centre lies inside the convex hull of the
+              scene's objects but in none of them: the hand aimed at the gap among the objects, the
+              paper's response "between" two stimuli. An empty slot off to one side is a miss, not
+              "between".
+Compute per grasp (``bench.baselines.compute``): FLOPs from XLA's cost analysis of the one-scene
+program, and wall time per grasp measured here (commands computed in fixed chunks of ``--chunk``
+scenes after one warm-up chunk, so no compile is timed). For the exhaustive search the FLOPs of the
+direct search (every pose scored by ``tectum.hand.sound``'s own quadrature) are reported beside the
+summed-area-table search that runs.
+
+Targets (issue 4): the reflex within 5 points of the exhaustive search at >= 1000x less compute, >= 30
+points above the centre of gravity, between < 1% in multi-object scenes. The JSON is rewritten after
+every family.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from bench import _common, _trials, baselines
+from sim import scenes as sim_scenes
+from sim.trials import TrialConfig
+from tectum import GraspCommand, ReflexConfig
+from tectum.hand import SLOT_MIN, footprint, sound
+
+MULTI = ("two", "three")
+DEFAULT_FAMILIES = tuple(sim_scenes.GRASPABLE) + ("too_wide",) + MULTI
+
+
+@jax.jit
+def _geometry(retina, cmd):
+    """``(sound [n], slot dark area [n])``."""
+    def one(r, c):
+        return sound(r, c), footprint(r, c).slot
+    return jax.vmap(one)(retina, cmd)
+
+
+def _between(polygons, cmd, slot, attempted, cfg):
+    """``[n]`` bool: an attempted command with an empty slot whose centre lies in the convex hull of
+    the scene's objects but in none of them."""
+    from matplotlib.path import Path
+    from scipy.spatial import ConvexHull
+
+    out = np.zeros(len(polygons), bool)
+    half_l = cfg.finger_length / 2
+    for k, polys in enumerate(polygons):
+        if len(polys) < 2 or not attempted[k] or slot[k] >= SLOT_MIN:
+            continue
+        p = (cmd.x[k] + half_l * math.cos(cmd.theta[k]), cmd.y[k] + half_l * math.sin(cmd.theta[k]))
+        pts = np.concatenate(polys)
+        hull = Path(pts[ConvexHull(pts).vertices])
+        out[k] = hull.contains_point(p) and not any(Path(q).contains_point(p) for q in polys)
+    return out
+
+
+def _commands(name, retina, key, cfg, chunk):
+    """Commands for every scene in chunks of ``chunk`` (the last padded), and seconds spent (compile
+    excluded: one warm-up chunk first)."""
+    f = baselines.METHODS[name]
+    n = len(retina)
+    pad = (-n) % chunk
+    full = np.concatenate([retina, np.zeros((pad,) + retina.shape[1:], retina.dtype)]) if pad else retina
+    jax.block_until_ready(f(jnp.asarray(full[:chunk]), jax.random.fold_in(key, 10 ** 6), config=cfg))
+    parts, t = [], 0.0
+    for i in range(0, len(full), chunk):
+        x = jnp.asarray(full[i:i + chunk])
+        t0 = time.perf_counter()
+        parts.append(jax.block_until_ready(f(x, jax.random.fold_in(key, i), config=cfg)))
+        t += time.perf_counter() - t0
+    cmd = jax.tree_util.tree_map(lambda *v: np.concatenate([np.asarray(a) for a in v])[:n], *parts)
+    return GraspCommand(*cmd), t
+
+
+def _plot(result, path):
+    if not path:
+        return
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fams = list(result["families"])
+    methods = list(baselines.METHODS)
+    fig, axes = plt.subplots(2, 1, figsize=(max(8, 1.1 * len(fams)), 7), sharex=True)
+    width = 0.8 / len(methods)
+    for ax, key in zip(axes, ("success", "soundness")):
+        for i, m in enumerate(methods):
+            vals = [result["families"][f].get(m, {}).get(key) or 0.0 for f in fams]
+            ax.bar(np.arange(len(fams)) + (i - len(methods) / 2 + 0.5) * width, vals, width, label=m)
+        ax.set_ylabel(key)
+        ax.set_ylim(0, 1)
+        ax.grid(axis="y", alpha=0.3)
+    axes[0].legend(ncol=len(methods), fontsize=8, loc="lower left")
+    axes[1].set_xticks(np.arange(len(fams)), fams, rotation=30)
+    axes[0].set_title(f"grasp success and soundness, n={result['n_per_family']} a family, "
+                      f"{result['engine']} trials, {result['machine']['device_kind']}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _summary(result):
+    fams = result["families"]
+    methods = list(baselines.METHODS)
+    out = {}
+    for group, members in (("graspable", [f for f in fams if f in sim_scenes.GRASPABLE]),
+                           ("multi", [f for f in fams if f in MULTI]), ("all", list(fams))):
+        if not members:
+            continue
+        g = {}
+        for m in methods:
+            ns = [fams[f]["n"] for f in members]
+            avg = lambda k: float(np.average([fams[f][m][k] for f in members], weights=ns))
+            g[m] = {k: avg(k) for k in ("soundness", "success", "empty_slot", "between", "valid")}
+        out[group] = g
+    comp = result.get("compute", {})
+    targets = {}
+    main = out.get("all", {})
+    if "reflex" in main and "exhaustive" in main:
+        targets["reflex_minus_exhaustive_success_points"] = 100 * (main["reflex"]["success"] - main["exhaustive"]["success"])
+        targets["reflex_minus_exhaustive_soundness_points"] = 100 * (main["reflex"]["soundness"] - main["exhaustive"]["soundness"])
+    if "reflex" in main and "centre_of_gravity" in main:
+        targets["reflex_minus_cog_success_points"] = 100 * (main["reflex"]["success"] - main["centre_of_gravity"]["success"])
+    if "multi" in out:
+        targets["reflex_between_multi"] = out["multi"]["reflex"]["between"]
+    rf, ex = comp.get("reflex", {}), comp.get("exhaustive", {})
+    if rf.get("flops_per_grasp") and ex.get("flops_per_grasp"):
+        targets["exhaustive_over_reflex_flops"] = ex["flops_per_grasp"] / rf["flops_per_grasp"]
+        if ex.get("direct_search_flops_per_grasp"):
+            targets["direct_exhaustive_over_reflex_flops"] = ex["direct_search_flops_per_grasp"] / rf["flops_per_grasp"]
+    if rf.get("seconds_per_grasp") and ex.get("seconds_per_grasp"):
+        targets["exhaustive_over_reflex_seconds"] = ex["seconds_per_grasp"] / rf["seconds_per_grasp"]
+    met = {}
+    if "reflex_minus_exhaustive_success_points" in targets:
+        met["within_5_points_of_exhaustive"] = targets["reflex_minus_exhaustive_success_points"] >= -5
+    if "direct_exhaustive_over_reflex_flops" in targets:
+        met["1000x_less_compute_than_direct_exhaustive"] = targets["direct_exhaustive_over_reflex_flops"] >= 1000
+    if "exhaustive_over_reflex_flops" in targets:
+        met["1000x_less_compute_than_sat_exhaustive"] = targets["exhaustive_over_reflex_flops"] >= 1000
+    if "reflex_minus_cog_success_points" in targets:
+        met["30_points_above_cog"] = targets["reflex_minus_cog_success_points"] >= 30
+    if "reflex_between_multi" in targets:
+        met["between_below_1pct"] = targets["reflex_between_multi"] < 0.01
+    targets["met"] = met
+    return out, targets
+
+
+def _table(result):
+    methods = list(baselines.METHODS)
+    short = {"reflex": "reflex", "centre_of_gravity": "cog", "principal_axis": "paxis",
+             "random_on_object": "random", "exhaustive": "exhaust"}
+    lines = [f"success / soundness (n={result['n_per_family']} a family, {result['engine']} trials, "
+             f"{result['machine']['device_kind']} {result['machine']['host']})",
+             f"{'family':<12}" + "".join(f"{short[m]:>15}" for m in methods)]
+    for f, r in result["families"].items():
+        lines.append(f"{f:<12}" + "".join(f"{r[m]['success']:>8.3f}/{r[m]['soundness']:.3f}" for m in methods))
+    for g, r in result.get("summary", {}).items():
+        lines.append(f"{'[' + g + ']':<12}" + "".join(f"{r[m]['success']:>8.3f}/{r[m]['soundness']:.3f}" for m in methods))
+    if "multi" in result.get("summary", {}):
+        lines.append(f"{'between':<12}" + "".join(f"{result['summary']['multi'][m]['between']:>15.4f}" for m in methods))
+    comp = result.get("compute", {})
+    if comp:
+        lines.append(f"{'MFLOP/grasp':<12}" + "".join(
+            f"{(comp[m].get('flops_per_grasp') or float('nan')) / 1e6:>15.3f}" for m in methods if m in comp))
+        lines.append(f"{'ms/grasp':<12}" + "".join(
+            f"{1e3 * (comp[m].get('seconds_per_grasp') or float('nan')):>15.3f}" for m in methods if m in comp))
+    for k, v in result.get("targets", {}).items():
+        lines.append(f"  {k}: {v}")
+    return "\n".join(lines)
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--n", type=int, default=2048, help="scenes per family")
+    p.add_argument("--quick", action="store_true", help="16 scenes a family, native trials (< 2 min on 2 cores)")
+    p.add_argument("--tiny", action="store_true", help="4 scenes of three families (tests)")
+    p.add_argument("--families", nargs="+", default=None)
+    p.add_argument("--engine", choices=("auto", "mjx", "native"), default="auto",
+                   help="auto: MJX on an accelerator, native MuJoCo on the CPU (faster there, shared/notes/MJX.md)")
+    p.add_argument("--device", default=None, help="cpu or gpu (default: JAX's default backend)")
+    p.add_argument("--chunk", type=int, default=64, help="scenes per command batch")
+    p.add_argument("--workers", type=int, default=max(1, (os.cpu_count() or 1)), help="processes building scenes")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", default="out/success.json")
+    p.add_argument("--png", default=None, help="plot (default: the JSON path with .png)")
+    a = p.parse_args(argv)
+    if a.quick:
+        a.n, a.chunk = min(a.n, 16), min(a.chunk, 16)
+    if a.tiny:
+        a.n, a.chunk = 4, 4
+        a.families = a.families or ["bar", "too_wide", "two"]
+    families = a.families or list(DEFAULT_FAMILIES)
+    unknown = [f for f in families if f not in sim_scenes.FAMILIES]
+    if unknown:
+        p.error(f"unknown families {unknown}; known: {list(sim_scenes.FAMILIES)}")
+    _common.use_cache()
+    devices = _common.select_device(a.device)
+    engine = a.engine if a.engine != "auto" else ("native" if devices[0].platform == "cpu" else "mjx")
+    png = a.png or (os.path.splitext(a.json)[0] + ".png" if a.json else None)
+    rcfg, tcfg = ReflexConfig(), TrialConfig()
+    result = {"program": "bench.success", "machine": _common.machine(devices), "engine": engine,
+              "n_per_family": a.n, "chunk": a.chunk, "seed": a.seed, "families": {}, "compute": {},
+              "definitions": {"between": "attempted, slot < 1 square of darkness, slot centre inside the "
+                                         "objects' convex hull and outside every object (>= 2 objects)",
+                              "rates": "over all scenes; invalid commands count as failures"},
+              "trial_config": {k: getattr(tcfg, k) for k in ("dt", "n_steps", "iterations", "max_geom_pairs")}}
+    methods = list(baselines.METHODS)
+    prog = _common.Progress(len(families) * (len(methods) + 2), "start")
+    key = jax.random.PRNGKey(a.seed)
+    t_start = time.perf_counter()
+    for fi, fam in enumerate(families):
+        prog.update(0, f"{fam}: scenes")
+        t0 = time.perf_counter()
+        sc, models = _trials.generate(fam, a.n, seed=a.seed * 1000 + fi, cfg=tcfg, workers=a.workers)
+        gen_s = time.perf_counter() - t0
+        prog.update(1)
+        retina = np.stack([s.retina for s in sc]).astype(np.float32)
+        polys = [s.polygons for s in sc]
+        fam_out = {"n": len(sc), "scene_seconds": gen_s}
+        cmds = []
+        for m in methods:
+            prog.update(0, f"{fam}: {m}")
+            cmd, secs = _commands(m, retina, jax.random.fold_in(key, fi), rcfg, a.chunk)
+            ok, slot = (np.array(v) for v in _geometry(jnp.asarray(retina), GraspCommand(*(jnp.asarray(v) for v in cmd))))
+            valid = np.asarray(cmd.valid, bool)
+            ok &= valid
+            empty = valid & (slot < SLOT_MIN)
+            fam_out[m] = {"soundness": ok.mean(), "valid": valid.mean(), "empty_slot": empty.mean(),
+                          "between": _between(polys, cmd, slot, valid, rcfg).mean(),
+                          "seconds_per_grasp": secs / len(sc)}
+            cmds.append(cmd)
+            if m not in result["compute"]:
+                flops, nbytes = baselines.flops_per_grasp(m, retina.shape[1:], rcfg)
+                result["compute"][m] = {"flops_per_grasp": flops, "bytes_per_grasp": nbytes}
+            prog.update(1)
+        prog.update(0, f"{fam}: trials ({engine})")
+        t0 = time.perf_counter()
+        allc = GraspCommand(*(np.concatenate([np.asarray(getattr(c, f)) for c in cmds]) for f in GraspCommand._fields))
+        res = _trials.run(polys * len(methods), models * len(methods), allc, tcfg, engine=engine,
+                          devices=devices if engine == "mjx" else None)
+        fam_out["trial_seconds"] = time.perf_counter() - t0
+        fam_out["trials_simulated"] = int(res.attempted.sum())
+        n = len(sc)
+        for i, m in enumerate(methods):
+            s = slice(i * n, (i + 1) * n)
+            fam_out[m].update(success=res.success[s].mean(), stable=res.stable[s].mean(),
+                              blocked=(res.blocked[s] & res.attempted[s]).mean())
+        result["families"][fam] = fam_out
+        for m in methods:
+            ts = [result["families"][f][m]["seconds_per_grasp"] for f in result["families"]]
+            ns = [result["families"][f]["n"] for f in result["families"]]
+            result["compute"][m]["seconds_per_grasp"] = float(np.average(ts, weights=ns))
+        if "exhaustive" in result["compute"] and "direct_search_flops_per_grasp" not in result["compute"]["exhaustive"]:
+            result["compute"]["exhaustive"]["direct_search_flops_per_grasp"] = _direct_search_flops(retina.shape[1:], rcfg)
+        result["summary"], result["targets"] = _summary(result)
+        result["elapsed_s"] = time.perf_counter() - t_start
+        _common.write_json(a.json, result)
+        prog.update(1)
+    prog.close()
+    _plot(result, png)
+    print(_table(result))
+    return result
+
+
+def _direct_search_flops(shape, cfg):
+    """FLOPs of the direct exhaustive search: ``tectum.hand.sound`` (its own quadrature) on every pose
+    of the same grid (XLA's cost analysis of one call, times the number of poses)."""
+    _, _, p, _ = baselines._grid(shape, cfg)
+    poses = baselines.EXHAUSTIVE_ANGLES * len(baselines.EXHAUSTIVE_WIDTHS) * p * p
+    one = jax.jit(lambda r, c: sound(r, c, cfg.max_opening, cfg.finger_length, cfg.finger_width))
+    z = jnp.float32(0.0)
+    cost = one.lower(jnp.zeros(shape, jnp.float32), GraspCommand(z, z, z, z + 3, z, True)).compile().cost_analysis()
+    if isinstance(cost, (list, tuple)):
+        cost = cost[0] if cost else None
+    return float(cost["flops"]) * poses if cost and "flops" in cost else None
+
+
+if __name__ == "__main__":
+    main()
