@@ -90,10 +90,11 @@ def _T(rng):
 
 def _cross(rng):
     """Two crossing bars; each of the four arms has its own half-width (1.5-3 full width) and
-    sticks out 2-5 beyond the crossing (unequal half-widths keep opposite edges off one line)."""
+    sticks out 4-8 beyond the crossing, so the cross is about 10 to 18 across and an arm is long
+    enough for the fingers (unequal half-widths keep opposite edges off one line)."""
     r, l, t, b = rng.uniform(0.75, 1.5, size=4)  # right, left, top, bottom arms
-    xr, xl = max(t, b) + rng.uniform(2, 5), -max(t, b) - rng.uniform(2, 5)
-    yt, yb = max(r, l) + rng.uniform(2, 5), -max(r, l) - rng.uniform(2, 5)
+    xr, xl = max(t, b) + rng.uniform(4, 8), -max(t, b) - rng.uniform(4, 8)
+    yt, yb = max(r, l) + rng.uniform(4, 8), -max(r, l) - rng.uniform(4, 8)
     return [np.array([[b, -r], [xr, -r], [xr, r], [t, r], [t, yt], [-t, yt], [-t, l], [xl, l],
                       [xl, -l], [-b, -l], [-b, yb], [b, yb]], float)]
 
@@ -115,9 +116,10 @@ def _small_blob(rng):
 
 def _lobed_blob(rng):
     """A blob whose outline is cut where it crosses the band ``|y| < w/2`` on its right, replaced by a
-    tongue ``w`` wide that sticks out ``ext`` beyond the blob's outline."""
+    tongue ``w`` wide that sticks out ``ext`` beyond the blob's outline: 5 to 7, a finger's length or
+    more, so the lobe is "good for grasping" as in the paper's Fig. 4."""
     radius = rng.uniform(4, 6)
-    w, ext = rng.uniform(2, 3.5), rng.uniform(3, 6)
+    w, ext = rng.uniform(2, 3.5), rng.uniform(5, 7)
     phi, r = _radial(rng, 48, 0.15)
     x, y = radius * r * np.cos(phi), radius * r * np.sin(phi)
     keep = ~((x > 0) & (np.abs(y) < w / 2 + 0.3))
