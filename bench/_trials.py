@@ -32,7 +32,7 @@ from sim import scenes as sim_scenes
 from sim import trials as st
 from sim.trials import TrialConfig, TrialResult
 
-__all__ = ["prepare", "run", "generate", "mesh"]
+__all__ = ["prepare", "run", "generate", "mesh", "sharded_call"]
 
 
 def _build_one(args):
@@ -91,21 +91,23 @@ def _sharded_program(cfg, m):
                                  out_specs=spec, check_vma=False))
 
 
-def _run_mjx_sharded(models, qpos, ctrl, cfg, m):
+def sharded_call(models, qpos, ctrl, cfg, m):
+    """``(program, args, n)``: the sharded MJX program for mesh ``m`` and its arguments, the batch
+    padded with copies of its last trial to a multiple of the device count (``n`` real trials)."""
     n = len(models)
     k = m.devices.size
-    pad = (-n) % k
-    idx = np.concatenate([np.arange(n), np.full(pad, n - 1, int)])
-    base = st._base_model(cfg)
-    fields = {f: np.stack([getattr(models[i], f) for i in idx]).astype(np.float32) for f in st._BATCHED}
-    sh = NamedSharding(m, P("trials"))
+    idx = np.concatenate([np.arange(n), np.full((-n) % k, n - 1, int)])
+    sh, rep = NamedSharding(m, P("trials")), NamedSharding(m, P())
     put = lambda a: jax.device_put(jnp.asarray(a, jnp.float32), sh)
-    fields = {f: put(v) for f, v in fields.items()}
-    rep = NamedSharding(m, P())
-    base = jax.device_put(base, rep)
+    fields = {f: put(np.stack([getattr(models[i], f) for i in idx])) for f in st._BATCHED}
+    base = jax.device_put(st._base_model(cfg), rep)
     pairs = jax.device_put(jnp.asarray(st._hand_box_pairs(models[0], cfg)), rep)
-    out = _sharded_program(cfg, m)(base, pairs, fields, put(qpos[idx]), put(ctrl[idx]))
-    return tuple(np.asarray(o)[:n] for o in out)
+    return _sharded_program(cfg, m), (base, pairs, fields, put(qpos[idx]), put(ctrl[idx])), n
+
+
+def _run_mjx_sharded(models, qpos, ctrl, cfg, m):
+    program, args, n = sharded_call(models, qpos, ctrl, cfg, m)
+    return tuple(np.asarray(o)[:n] for o in program(*args))
 
 
 def run(objects, models, commands, cfg=TrialConfig(), engine="mjx", devices=None, skip_unattempted=True):
