@@ -48,7 +48,7 @@ def _gen_one(args):
 
 
 def _pool(workers):
-    return mp.get_context("fork").Pool(workers)
+    return mp.get_context("spawn").Pool(workers)  # no fork of a process whose JAX runtime is up
 
 
 def generate(family, n, seed, cfg=TrialConfig(), workers=1, build=True, block=64):

@@ -182,6 +182,8 @@ _SAMPLE = 0.25  # squares between the screening samples (1/16 square of area eac
 _TOP_PER_ANGLE = 4  # screened candidates kept per angle ...
 _VERIFY = 8  # ... of which the best are checked with the exact test
 _CLOSENESS = 0.5  # weight of nearness to the start pose in the score
+_BRUSH = 20.0  # cost per square of darkness under a finger or the palm (sound allows 0.25)
+_MARGIN = 0.5  # squares of slot next to each finger and the palm whose darkness does not count
 
 
 def _multiple(v, q):
@@ -238,6 +240,7 @@ def _screen(image, phi, shape, config):
         return (hi - lo) * area
 
     full, half, palm_rows = along(0.0, l), along(0.0, l / 2), along(-fw, 0.0)
+    base_rows = along(0.0, _MARGIN)
     poses = -rp + EXHAUSTIVE_STEP * jnp.arange(p)
     sp, tp = poses[:, None], poses[None, :]
     c, sn = jnp.cos(phi), jnp.sin(phi)
@@ -252,7 +255,9 @@ def _screen(image, phi, shape, config):
         palm = across(palm_rows, -hw - fw, hw + fw)
         ok = ((left <= FINGER_TOL) & (right <= FINGER_TOL) & (palm <= PALM_TOL) & (slot >= SLOT_MIN)
               & (inner >= INNER_MIN))
-        score = slot + inner - 2 * (left + right + palm) + _CLOSENESS * near
+        margin = (across(full, hw - _MARGIN, hw) + across(full, -hw, -hw + _MARGIN)
+                  + across(base_rows, -hw, hw))
+        score = slot + inner - margin - _BRUSH * (left + right + palm) + _CLOSENESS * near
         scores.append(jnp.where(ok, score, -jnp.inf))
     return jnp.stack(scores), poses
 
@@ -269,8 +274,11 @@ def exhaustive_one(retina, config: ReflexConfig = ReflexConfig()) -> GraspComman
     summed-area tables of the retina sampled every ``_SAMPLE`` squares in the pose's own frame (the hand's
     parts are rectangles in that frame, with edges on the sample grid, so every pose costs a few table
     look-ups). A pose passes the screen under ``tectum.hand.sound``'s thresholds; its score is
-    ``slot + inner - 2 (left + right + palm) + 0.5 exp(-awkwardness)`` (more object held, deeper, with
-    clearance; then nearness to the start pose, as the reflex's bias measures it). The best
+    ``slot + inner - margin - 20 (left + right + palm) + 0.5 exp(-awkwardness)``: more object held and
+    deeper, not counting the ``_MARGIN`` strips of slot along each finger and the palm (so the object
+    sits clear of the hand: a finger that brushes it in the retina lands on it in the trial), a heavy
+    cost for any darkness under the fingers or palm, then nearness to the start pose as the reflex's
+    bias measures it. The best
     ``_TOP_PER_ANGLE`` poses per angle compete; the ``_VERIFY`` best are checked with the exact
     ``tectum.hand.sound`` and the best that passes is the command. ``valid`` is False when none passes.
     Angles a quarter turn apart share one sampled image (a 90 degree rotation of the sample grid).

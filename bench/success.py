@@ -27,6 +27,7 @@ every family.
 from __future__ import annotations
 
 import argparse
+import functools
 import math
 import os
 import sys
@@ -72,10 +73,12 @@ def _between(polygons, cmd, slot, attempted, cfg):
     return out
 
 
-def _commands(name, retina, key, cfg, chunk):
+def _commands(name, retina, key, cfg, chunk, exhaustive_chunk=4):
     """Commands for every scene in chunks of ``chunk`` (the last padded), and seconds spent (compile
     excluded: one warm-up chunk first)."""
     f = baselines.METHODS[name]
+    if name == "exhaustive":
+        f = functools.partial(f, chunk=exhaustive_chunk)
     n = len(retina)
     pad = (-n) % chunk
     full = np.concatenate([retina, np.zeros((pad,) + retina.shape[1:], retina.dtype)]) if pad else retina
@@ -198,6 +201,10 @@ def main(argv=None):
     p.add_argument("--device", default=None, help="cpu or gpu (default: JAX's default backend)")
     p.add_argument("--chunk", type=int, default=64, help="scenes per command batch")
     p.add_argument("--workers", type=int, default=max(1, (os.cpu_count() or 1)), help="processes building scenes")
+    p.add_argument("--exhaustive-chunk", type=int, default=None,
+                   help="scenes per step of the exhaustive search (default 4 on the CPU, 32 elsewhere)")
+    p.add_argument("--map-batch", type=int, default=None,
+                   help="MJX trials per vmap inside lax.map (default: sim's on the CPU, the whole batch elsewhere)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", default="out/success.json")
     p.add_argument("--png", default=None, help="plot (default: the JSON path with .png)")
@@ -216,12 +223,17 @@ def main(argv=None):
     engine = a.engine if a.engine != "auto" else ("native" if devices[0].platform == "cpu" else "mjx")
     png = a.png or (os.path.splitext(a.json)[0] + ".png" if a.json else None)
     rcfg, tcfg = ReflexConfig(), TrialConfig()
+    on_cpu = devices[0].platform == "cpu"
+    a.exhaustive_chunk = a.exhaustive_chunk or (4 if on_cpu else 32)
+    if a.map_batch or not on_cpu:
+        tcfg = tcfg.replace(map_batch=a.map_batch or a.n * len(baselines.METHODS))
     result = {"program": "bench.success", "machine": _common.machine(devices), "engine": engine,
               "n_per_family": a.n, "chunk": a.chunk, "seed": a.seed, "families": {}, "compute": {},
               "definitions": {"between": "attempted, slot < 1 square of darkness, slot centre inside the "
                                          "objects' convex hull and outside every object (>= 2 objects)",
                               "rates": "over all scenes; invalid commands count as failures"},
-              "trial_config": {k: getattr(tcfg, k) for k in ("dt", "n_steps", "iterations", "max_geom_pairs")}}
+              "trial_config": None}
+    result["trial_config"] = {k: getattr(tcfg, k) for k in ("dt", "n_steps", "iterations", "max_geom_pairs", "map_batch")}
     methods = list(baselines.METHODS)
     prog = _common.Progress(len(families) * (len(methods) + 2), "start")
     key = jax.random.PRNGKey(a.seed)
@@ -238,7 +250,7 @@ def main(argv=None):
         cmds = []
         for m in methods:
             prog.update(0, f"{fam}: {m}")
-            cmd, secs = _commands(m, retina, jax.random.fold_in(key, fi), rcfg, a.chunk)
+            cmd, secs = _commands(m, retina, jax.random.fold_in(key, fi), rcfg, a.chunk, a.exhaustive_chunk)
             ok, slot = (np.array(v) for v in _geometry(jnp.asarray(retina), GraspCommand(*(jnp.asarray(v) for v in cmd))))
             valid = np.asarray(cmd.valid, bool)
             ok &= valid
@@ -255,7 +267,8 @@ def main(argv=None):
         t0 = time.perf_counter()
         allc = GraspCommand(*(np.concatenate([np.asarray(getattr(c, f)) for c in cmds]) for f in GraspCommand._fields))
         res = _trials.run(polys * len(methods), models * len(methods), allc, tcfg, engine=engine,
-                          devices=devices if engine == "mjx" else None)
+                          devices=devices if engine == "mjx" else None,
+                          skip_unattempted=engine == "native")  # MJX: one batch shape, one compile
         fam_out["trial_seconds"] = time.perf_counter() - t0
         fam_out["trials_simulated"] = int(res.attempted.sum())
         n = len(sc)

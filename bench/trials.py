@@ -122,6 +122,8 @@ def main(argv=None):
     p.add_argument("--native-max", type=int, default=4096, help="largest batch also run natively")
     p.add_argument("--threads", type=int, default=os.cpu_count() or 1, help="native multithreaded rollout threads")
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="processes building scenes")
+    p.add_argument("--map-batch", type=int, default=None,
+                   help="MJX trials per vmap inside lax.map (default: sim's on the CPU, the whole batch elsewhere)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", default="out/trials.json")
     p.add_argument("--png", default=None)
@@ -140,11 +142,14 @@ def main(argv=None):
     png = a.png or (os.path.splitext(a.json)[0] + ".png" if a.json else None)
     prog = _common.Progress(len(a.batch_sizes) * 4, "start")
     for b in a.batch_sizes:
-        row = {}
+        row = {"map_batch": None}
         prog.update(0, f"batch {b}: scenes")
         t0 = time.perf_counter()
+        if a.map_batch or devices[0].platform != "cpu":
+            cfg = TrialConfig().replace(map_batch=a.map_batch or b)
         sc, models, cmd = _batch(b, a.seed + b, cfg, a.workers)
         row["scene_seconds"] = time.perf_counter() - t0
+        row["map_batch"] = cfg.map_batch
         c, attempted = st._commands(cmd, b, cfg)
         qpos = np.stack([st._initial_qpos(m, x, cfg) for m, x in zip(models, c)])
         ctrl = np.stack([st._controls(x, cfg) for x in c])

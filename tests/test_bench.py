@@ -1,0 +1,174 @@
+"""Benchmark programs: the baselines' commands, the exhaustive search's oracle cases, the programs'
+``--tiny`` runs and their JSON, and the MJX batch sharded over two CPU devices. Never a timing.
+
+MJX batch shapes: 8 (shared with tests/test_trials.py, so the persistent cache serves it) and 4 per
+device in the sharded run.
+"""
+import json
+import math
+import os
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import tectum
+from bench import baselines
+from sim import scenes
+from tectum import ReflexConfig
+from tectum.hand import rect_polygon, sound
+
+jax.config.update("jax_compilation_cache_dir", os.path.expanduser("~/.cache/tectum-jax"))
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+CFG = ReflexConfig()
+POS_TOL = 1e-4  # float32 retina units
+LIFT_TOL = 0.01  # cm: a trial in a sharded batch against the same trial unsharded
+
+
+def _bar(angle=0.3, centre=(25.0, 25.0), length=10.0, width=2.0):
+    poly = rect_polygon(angle, centre, (-length / 2, length / 2, -width / 2, width / 2))
+    return tectum.rasterise([poly], (50, 50))
+
+
+@pytest.fixture(scope="module")
+def retinas():
+    sc = scenes.generate("two", 2, seed=5) + scenes.generate("L", 1, seed=5)
+    return np.stack([_bar(), np.zeros((50, 50))] + [s.retina for s in sc]).astype(np.float32)
+
+
+@pytest.mark.parametrize("name", list(baselines.METHODS))
+def test_baseline_commands_well_formed(retinas, name):
+    cmd = baselines.METHODS[name](jnp.asarray(retinas), jax.random.PRNGKey(1), config=CFG)
+    n = len(retinas)
+    for f in tectum.GraspCommand._fields:
+        assert np.shape(getattr(cmd, f)) == (n,), f
+    v = np.asarray(cmd.valid)
+    assert v.dtype == bool
+    assert not v[1], "an empty retina gives no valid grasp"
+    assert v[0], "a plain bar gives a valid command"
+    for f in ("x", "y", "theta", "width"):
+        assert np.all(np.isfinite(np.asarray(getattr(cmd, f))[v])), f
+    w = np.asarray(cmd.width)[v]
+    assert np.all((w > 0) & (w <= CFG.max_opening + 1e-5))
+    th = np.asarray(cmd.theta)[v]
+    assert np.all(np.abs(th) <= math.pi + 1e-5)
+
+
+def test_exhaustive_finds_sound_pose_on_bar_and_none_on_empty():
+    r = np.stack([_bar(0.3), _bar(1.2, (20, 30), 8, 3), np.zeros((50, 50))]).astype(np.float32)
+    cmd = baselines.exhaustive(jnp.asarray(r), config=CFG)
+    v = np.asarray(cmd.valid)
+    assert v.tolist() == [True, True, False]
+    for k in range(2):
+        one = jax.tree_util.tree_map(lambda a: a[k], cmd)
+        assert bool(sound(jnp.asarray(r[k]), one))
+
+
+def test_exhaustive_screen_matches_direct_sampling():
+    """The quarter-turn shortcut equals sampling the turned frame directly."""
+    r = jnp.asarray(_bar(0.3), jnp.float32)
+    _, radius, _, _ = baselines._grid((50, 50), CFG)
+    a = baselines._frame_image(r, 0.2, radius)
+    b = baselines._frame_image(r, 0.2 + math.pi / 2, radius)
+    np.testing.assert_allclose(np.flip(np.swapaxes(np.asarray(a), 0, 1), 1), np.asarray(b), atol=0)
+
+
+def test_centre_of_gravity_is_sheets_average(retinas):
+    """The foil equals tectum.motor's averaging over tectum.sheets' maps with membership 1."""
+    from tectum.concurrence import openings
+
+    s = tectum.sheets(jnp.asarray(retinas[2:3]), CFG)
+    c, d, e = (np.asarray(x[0], np.float64) for x in (s.c, s.d, s.e))
+    k = c.shape[0]
+    th = np.arange(k) * 2 * np.pi / k
+    o = openings(CFG)[:, None, None, None]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ol = np.nan_to_num(np.sum(d * o, 0) / np.sum(d, 0))
+        orr = np.nan_to_num(np.sum(e * o, 0) / np.sum(e, 0))
+    shift = ol - orr
+    gx = np.arange(50)[None, None] + 0.5 - shift * np.sin(th)[:, None, None]
+    gy = np.arange(50)[None, :, None] + 0.5 + shift * np.cos(th)[:, None, None]
+    tot = c.sum()
+    theta = math.atan2(np.sum(c * np.sin(th)[:, None, None]) / tot, np.sum(c * np.cos(th)[:, None, None]) / tot)
+    x = np.sum(c * gx) / tot - 2.5 * math.cos(theta)
+    y = np.sum(c * gy) / tot - 2.5 * math.sin(theta)
+    cmd = baselines.centre_of_gravity(jnp.asarray(retinas[2:3]), config=CFG)
+    np.testing.assert_allclose([cmd.x[0], cmd.y[0], cmd.theta[0]], [x, y, theta], atol=1e-3)
+
+
+def test_principal_axis_on_bar_points_along_it():
+    cmd = baselines.principal_axis(jnp.asarray(_bar(0.3)[None].astype(np.float32)), config=CFG)
+    # fingers along the bar's long axis (0.3 or 0.3 + pi); of the two, the one nearer the start pose (pi)
+    assert abs(math.cos(float(cmd.theta[0]) - (0.3 + math.pi))) > 0.999
+    sx = float(cmd.x[0]) + 2.5 * math.cos(float(cmd.theta[0]))
+    sy = float(cmd.y[0]) + 2.5 * math.sin(float(cmd.theta[0]))
+    np.testing.assert_allclose([sx, sy], [25.0, 25.0], atol=1e-3)
+
+
+def _run(args, env=None, timeout=600):
+    e = dict(os.environ, **(env or {}))
+    e["PYTHONPATH"] = ROOT + os.pathsep + e.get("PYTHONPATH", "")
+    p = subprocess.run([sys.executable] + args, cwd=ROOT, env=e, capture_output=True, text=True, timeout=timeout)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    return p
+
+
+def test_success_program_tiny(tmp_path):
+    out = tmp_path / "success.json"
+    _run(["-m", "bench.success", "--tiny", "--json", str(out), "--workers", "1"])
+    r = json.loads(out.read_text())
+    for k in ("machine", "engine", "n_per_family", "families", "compute", "summary", "targets"):
+        assert k in r, k
+    assert set(r["families"]) == {"bar", "too_wide", "two"}
+    for m in baselines.METHODS:
+        row = r["families"]["two"][m]
+        for k in ("soundness", "success", "between", "empty_slot", "seconds_per_grasp"):
+            assert 0 <= row[k] <= 1 or k == "seconds_per_grasp", (m, k)
+        assert r["compute"][m]["flops_per_grasp"] is None or r["compute"][m]["flops_per_grasp"] > 0
+    assert "direct_search_flops_per_grasp" in r["compute"]["exhaustive"]
+    assert (tmp_path / "success.png").exists()
+
+
+def test_trials_program_tiny(tmp_path):
+    out = tmp_path / "trials.json"
+    _run(["-m", "bench.trials", "--tiny", "--json", str(out), "--workers", "1"])
+    r = json.loads(out.read_text())
+    row = r["batches"]["8"]
+    for k in ("compile_s", "run_s", "trials_per_s", "peak_host_mb"):
+        assert k in row["mjx"], k
+    for k in ("native_1thread", "native_mt", "mjx_over_native_mt", "agreement_mjx_native"):
+        assert k in row, k
+    assert "verdict" in r["summary"]
+    assert (tmp_path / "trials.png").exists()
+
+
+_SHARDED = r"""
+import os, json, numpy as np, jax
+jax.config.update("jax_compilation_cache_dir", os.path.expanduser("~/.cache/tectum-jax"))
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+import tectum
+from bench import _trials
+assert len(jax.devices()) == 2, jax.devices()
+sc, models = _trials.generate("bar", 4, seed=3, workers=1)
+sc2, models2 = _trials.generate("two", 4, seed=3, workers=1)
+objs = [s.polygons for s in sc + sc2]
+cmd = tectum.reflex(np.stack([s.retina for s in sc + sc2]).astype(np.float32))
+cmd = jax.tree_util.tree_map(np.asarray, cmd)
+one = _trials.run(objs, models + models2, cmd, devices=jax.devices()[:1], skip_unattempted=False)
+two = _trials.run(objs, models + models2, cmd, skip_unattempted=False)
+print(json.dumps({"one": one.success.tolist(), "two": two.success.tolist(),
+                  "lift": float(np.nanmax(np.abs(one.lift - two.lift))), "n": len(objs)}))
+"""
+
+
+def test_mjx_batch_sharded_over_two_devices_matches_unsharded():
+    p = _run(["-c", _SHARDED], env={"XLA_FLAGS": "--xla_force_host_platform_device_count=2"})
+    r = json.loads(p.stdout.strip().splitlines()[-1])
+    assert r["n"] == 8
+    assert r["one"] == r["two"]
+    assert r["lift"] <= LIFT_TOL
