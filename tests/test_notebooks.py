@@ -26,7 +26,6 @@ def test_stored_without_outputs(path):
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
 def test_notebook_executes(path, tmp_path, monkeypatch):
     monkeypatch.setenv("TECTUM_NB_SMALL", "1")
-    monkeypatch.setenv("MPLBACKEND", "Agg")
     book = nbformat.read(path, as_version=4)
     # run in a scratch folder: notebooks that write files (03's GIF) leave nothing in the checkout
     client = NotebookClient(book, timeout=CELL_TIMEOUT, kernel_name="python3",
