@@ -136,13 +136,12 @@ def _openings(config) -> np.ndarray:
 def _read(b_keys, b_vals, ti, tj, shape):
     """Firing of the b cells at ``(ti, tj)`` from one orientation's sorted list; zero where absent."""
     h, w = shape
+    if len(b_keys) == 0:
+        return np.zeros(len(ti))
     key = ti * w + tj
-    pos = np.clip(np.searchsorted(b_keys, key), 0, max(len(b_keys) - 1, 0))
-    found = (ti >= 0) & (ti < h) & (tj >= 0) & (tj < w) & (len(b_keys) > 0)
-    if len(b_keys):
-        found &= b_keys[pos] == key
-        return np.where(found, b_vals[pos], 0.0)
-    return np.zeros(len(key))
+    pos = np.minimum(np.searchsorted(b_keys, key), len(b_keys) - 1)
+    found = (ti >= 0) & (ti < h) & (tj >= 0) & (tj < w) & (b_keys[pos] == key)
+    return np.where(found, b_vals[pos], 0.0)
 
 
 def _bilinear_taps(off):
