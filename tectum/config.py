@@ -29,6 +29,8 @@ class ReflexConfig:
       region_size: side, in cells, of a selection region.
       region_orients: orientations a selection region spans (3: its own and both neighbours;
         ``n_orient`` gives the paper's purely spatial regions).
+      veto: check the hand's footprint at the command against the retina and fall back or withhold
+        it (the negative information the paper asks for; ``False`` gives the paper's bare average).
     Traced:
       inhibition: gain of every inhibitory field relative to the excitatory ones (per unit area).
       temperature: the soft winner-take-all's temperature, relative to the strongest region.
@@ -47,6 +49,7 @@ class ReflexConfig:
     n_openings: int = dataclasses.field(default=5, metadata=dict(static=True))
     region_size: int = dataclasses.field(default=5, metadata=dict(static=True))
     region_orients: int = dataclasses.field(default=3, metadata=dict(static=True))
+    veto: bool = dataclasses.field(default=True, metadata=dict(static=True))
     inhibition: Any = 2.0
     temperature: Any = 0.002
     bias_turn: Any = 1.0

@@ -287,3 +287,33 @@ def test_commands_are_sound_on_single_graspable_objects():
     print("soundness by family:", rates)
     assert np.mean(list(rates.values())) >= 0.97
     assert min(rates.values()) >= 0.9
+
+
+# --- the paper's weakness, and our fix --------------------------------------------------------------
+
+def _paper_palm_average(retina, config):
+    """The paper's literal rule: average the palm positions of the chosen region's cells."""
+    s = tectum.sheets(retina, config)
+    w = np.asarray(s.c * s.membership)
+    th = np.arange(8) * math.pi / 4
+    qx, qy = np.meshgrid(np.arange(50) + 0.5, np.arange(50) + 0.5)
+    px = qx[None] - 2.5 * np.cos(th)[:, None, None]
+    py = qy[None] - 2.5 * np.sin(th)[:, None, None]
+    theta = math.atan2((w * np.sin(th)[:, None, None]).sum(), (w * np.cos(th)[:, None, None]).sum())
+    return tectum.GraspCommand(*(jnp.float32(v) for v in ((w * px).sum() / w.sum(), (w * py).sum() / w.sum(),
+                                                          theta, 5.0, 0.0)), jnp.bool_(True))
+
+
+def test_small_objects_no_longer_get_the_hand_on_top():
+    """Paper: "negative information is needed when the object is so small that it can be picked up
+    from any orientation ... the average location of excitation lies within the boundaries of the
+    object". With the paper's spatial regions and palm averages that is what happens; with regions
+    in pose space, averages of what the hand holds, and the footprint veto it does not."""
+    from sim.scenes import generate
+    rs = [s.retina.astype(np.float32) for s in generate("small_blob", 12, seed=2)]
+    spatial = CFG.replace(region_orients=8, veto=False)
+    on_top = [float(max(f.palm, f.left, f.right)) > tectum.hand.FINGER_TOL
+              for f in (tectum.hand.footprint(jnp.asarray(r), _paper_palm_average(r, spatial)) for r in rs)]
+    assert np.mean(on_top) > 0.8
+    cmd = tectum.reflex(np.stack(rs))
+    assert float(np.mean(np.asarray(jax.vmap(tectum.hand.sound)(jnp.asarray(np.stack(rs)), cmd)))) == 1.0
