@@ -8,12 +8,18 @@ holds. ``success``: the command was well formed, the simulation stable, some obj
 
 One compiled program per (config, batch size): every model has the same topology (``sim.world``) and
 the scene enters only through batched model fields (``_BATCHED``), per trial inside
-``jax.lax.map(..., batch_size=config.map_batch)``. The map, not one vmap of the whole batch, because a
-1024-wide vmap of the Newton solver's Cholesky deadlocked the CPU (shared/notes/MJX.md); with this model
-64- and 256-wide chunks deadlocked too on the 2-core CPU (all threads asleep), 32 ran.
+``jax.lax.map(..., batch_size=config.map_batch)``, the batch padded inside the program to whole chunks.
 
-Measured (2-core CPU, shared and loaded): on 32 reflex grasps (bars, ellipses, L, lobed blobs) MJX and
-native agreed on 31; a batch of 128 bar scenes took 27 s warm (model building included), 93 s cold.
+The CPU deadlock, found (gdb on the frozen process, jax/jaxlib 0.10.2): the Newton solver's Cholesky is
+jaxlib's LAPACK FFI kernel (``lapack_spotrf_ffi``), which splits a large enough batch of matrices over
+XLA's intra-op thread pool (``jax::ParallelBatchMap``) and waits on a ``BlockingCounter`` from inside a
+pool worker. On 2 cores the pool has 2 workers; when XLA's thunk executor runs two such Cholesky calls
+at once (a ``lax.map`` scan and its remainder vmap, e.g. 288 = 256 + 32, or independent branches of
+one wide vmap), both workers sit waiting for sub-tasks that no free worker can run: every thread
+asleep, forever. It is not OpenBLAS (its threads idle in ``blas_thread_server``; it is made
+single-threaded anyway, ``_single_threaded_lapack``). Avoided by: chunks of 32 (below the size at which
+the kernel splits its batch, as measured here, where 256-wide chunks with a 32 remainder froze and
+256 alone did not), and never a remainder chunk (the padding). XLA flags do not reach that pool.
 
 Solver and budget, for speed on the CPU: Newton, 4 iterations and 6 line-search steps (1-2 gave NaNs
 and poor agreement with native); pyramidal cones; implicitfast with joint damping so dt = 4 ms stays
@@ -94,7 +100,7 @@ class TrialConfig:
     steps_close: int = 40  # 0.16 s: fingers cross 2.5 cm at 25 cm/s and squeeze
     steps_lift: int = 80  # 0.32 s: 10 cm at 31 cm/s, slow enough that the grip is quasi-static
     steps_hold: int = 30  # 0.12 s: a slipping object shows it
-    map_batch: int = 32  # trials per vmap inside lax.map: 64 and 256 deadlocked this model (MJX.md: 1024)
+    map_batch: int = 32  # trials per vmap chunk; whole chunks only (module docstring: the deadlock)
 
     @property
     def n_steps(self) -> int:
@@ -198,10 +204,11 @@ def _controls(cmd, cfg):
     return c
 
 
-def _build(objects, cfg):
+def _build(objects, cfg, cmd=None):
+    """One model per trial; with ``cmd`` ``[n, 4]`` the objects are sliced along each trial's grip."""
     models = []
-    for polys in objects:
-        m = world.build(polys, cfg)
+    for k, polys in enumerate(objects):
+        m = world.build(polys, cfg, None if cmd is None else cmd[k][2])
         m.geom_sameframe[:] = 0  # keep this trace-time flag equal across scenes; it only saves work
         models.append(m)
     return models
@@ -260,12 +267,37 @@ def _mjx_trial(base, pairs, cfg, fields, qpos, ctrl):
 
 
 @functools.lru_cache(maxsize=None)
+def _single_threaded_lapack():
+    """Make the OpenBLAS behind jaxlib's CPU LAPACK (scipy's, through ``scipy.linalg.cython_lapack``)
+    single-threaded. The Newton solver's Cholesky runs there; its thread pool, called from XLA's own
+    worker threads, is where the batched trials deadlocked with every thread asleep (shared/notes/MJX.md).
+    On 24 x 24 matrices its threads only add hand-offs."""
+    import ctypes
+    import glob
+    import os
+
+    import scipy
+
+    for path in glob.glob(os.path.join(os.path.dirname(scipy.__file__), os.pardir, "scipy.libs", "libscipy_openblas*.so")):
+        try:
+            ctypes.CDLL(path).scipy_openblas_set_num_threads(1)
+        except (OSError, AttributeError):
+            pass
+
+
+@functools.lru_cache(maxsize=None)
 def _mjx_program(cfg):
     """The jitted batch runner for ``cfg`` (one per config; jax caches one compile per batch shape)."""
+    if jax.default_backend() == "cpu":
+        _single_threaded_lapack()
     def run(base, pairs, fields, qpos, ctrl):
         def one(xs):
             return _mjx_trial(base, pairs, cfg, *xs)
-        return jax.lax.map(one, (fields, qpos, ctrl), batch_size=cfg.map_batch)
+        n = qpos.shape[0]
+        pad = -n % cfg.map_batch  # whole chunks only: a remainder vmap would run beside the scan
+        xs = jax.tree_util.tree_map(lambda a: jnp.concatenate([a, jnp.repeat(a[:1], pad, 0)]), (fields, qpos, ctrl))
+        out = jax.lax.map(one, xs, batch_size=cfg.map_batch)
+        return jax.tree_util.tree_map(lambda a: a[:n], out)
     return jax.jit(run)
 
 
@@ -279,11 +311,14 @@ def _base_model(cfg):
 
 
 def _run_mjx(models, qpos, ctrl, cfg):
+    """Padded on the host to whole ``map_batch`` chunks, so batches of 1 to 32 share one program."""
+    n = len(models)
+    idx = np.concatenate([np.arange(n), np.zeros(-n % cfg.map_batch, int)])
     base = _base_model(cfg)
-    fields = {k: jnp.asarray(np.stack([getattr(m, k) for m in models]), jnp.float32) for k in _BATCHED}
+    fields = {k: jnp.asarray(np.stack([getattr(models[i], k) for i in idx]), jnp.float32) for k in _BATCHED}
     pairs = jnp.asarray(_hand_box_pairs(models[0], cfg))
-    out = _mjx_program(cfg)(base, pairs, fields, jnp.asarray(qpos, jnp.float32), jnp.asarray(ctrl, jnp.float32))
-    return tuple(np.asarray(o) for o in out)
+    out = _mjx_program(cfg)(base, pairs, fields, jnp.asarray(qpos[idx], jnp.float32), jnp.asarray(ctrl[idx], jnp.float32))
+    return tuple(np.asarray(o)[:n] for o in out)
 
 
 # --- native ------------------------------------------------------------------------------------------
@@ -334,7 +369,7 @@ def grasp_trials(objects, commands, config: TrialConfig = TrialConfig(), engine:
     objects = _check_objects(objects, config)
     n = len(objects)
     cmd, attempted = _commands(commands, n, config)
-    models = _build(objects, config)
+    models = _build(objects, config, cmd)
     qpos = np.stack([_initial_qpos(m, c, config) for m, c in zip(models, cmd)])
     ctrl = np.stack([_controls(c, config) for c in cmd])
     run = _run_mjx if engine == "mjx" else _run_native

@@ -22,6 +22,7 @@ along ``t`` whose joint value is the inner face's distance from the axis, closed
 """
 from __future__ import annotations
 
+import functools
 import math
 
 import mujoco
@@ -103,13 +104,20 @@ def _boxes_along(p, max_boxes):
     return boxes, sum(s[3] for s in slabs)
 
 
-def object_boxes(polygon, max_boxes: int = 8) -> np.ndarray:
+_GRIP_SLACK = 0.03  # of the polygon's area: how much more error the grip-aligned slabbing may cost
+
+
+def object_boxes(polygon, max_boxes: int = 8, grip: float | None = None) -> np.ndarray:
     """Boxes approximating a simple CCW polygon, tried along its principal axis and its longest edge,
-    the better kept.
+    the better kept; with ``grip`` (the hand's ``theta``) also as strips parallel to the fingers, kept
+    when its area error is within ``_GRIP_SLACK`` of the best. Strips parallel to the fingers put one
+    box against each finger's inner face; slabs across them put the faces of several (a curved side
+    becomes a staircase), and each box in reach costs MJX a box-box pair (``max_geom_pairs``).
 
     Args:
       polygon: ``[n, 2]`` vertices, retina units.
       max_boxes: most boxes allowed.
+      grip: radians, or None.
     Returns:
       ``[k, 5]`` rows ``(cx, cy, angle, half_u, half_v)``: centre (retina units), the box's long-axis
       angle (radians) and half extents along it and across it.
@@ -127,6 +135,12 @@ def object_boxes(polygon, max_boxes: int = 8) -> np.ndarray:
         rot = np.array([[math.cos(ang), math.sin(ang)], [-math.sin(ang), math.cos(ang)]])
         boxes, err = _boxes_along(q @ rot.T, max_boxes)
         if best is None or err < best[2] - 1e-9:
+            best = (ang, boxes, err)
+    if grip is not None:
+        ang = grip + math.pi / 2  # slab cuts along the fingers' closing axis t: strips parallel to s
+        rot = np.array([[math.cos(ang), math.sin(ang)], [-math.sin(ang), math.cos(ang)]])
+        boxes, err = _boxes_along(q @ rot.T, max_boxes)
+        if err <= best[2] + _GRIP_SLACK * polygon_area(p):
             best = (ang, boxes, err)
     ang, boxes, _ = best
     uc, vc = (boxes[:, 0] + boxes[:, 1]) / 2, (boxes[:, 2] + boxes[:, 3]) / 2
@@ -182,16 +196,26 @@ def _contact(geom, bits, friction=None):
         geom.friction = [friction, 0.005, 0.0001]
 
 
-def _add_object(spec, i, polygon, cfg):
+@functools.lru_cache(maxsize=4096)
+def _pieces(key, shape, max_boxes, n_feet, grip):
+    """``(boxes, feet)`` of the polygon whose float64 bytes are ``key``: the slabbing costs 10-60 ms a
+    polygon in Python, and the same polygons come back (parked slots in every model, MJX then native)."""
+    polygon = np.frombuffer(key).reshape(shape)
+    return object_boxes(polygon, max_boxes, grip), feet(polygon, n_feet)
+
+
+def _add_object(spec, i, polygon, cfg, grip=None):
     """Free body ``obj{i}`` at the polygon's centroid on the table; None parks a unit cube off-table."""
     if polygon is None:
-        polygon = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float) + [-_PARK / CM * (i + 1), -_PARK / CM]
+        polygon, grip = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float) + [-_PARK / CM * (i + 1), -_PARK / CM], None
+    polygon = np.ascontiguousarray(polygon, np.float64)
     mass, c, inertia = prism_inertia(polygon, cfg.height, cfg.density)
     body = spec.worldbody.add_body(name=f"obj{i}", pos=[c[0] * CM, c[1] * CM, 0.0])
     body.add_freejoint()
     body.explicitinertial = True
     body.mass, body.ipos, body.fullinertia = mass, [0.0, 0.0, cfg.height * CM / 2], inertia
-    boxes = object_boxes(polygon, cfg.boxes_per_object)
+    grip = None if grip is None else round(float(grip) % math.pi, 6)  # strips are symmetric under a half turn
+    boxes, support = _pieces(polygon.tobytes(), polygon.shape, cfg.boxes_per_object, cfg.feet, grip)
     for k in range(cfg.boxes_per_object):
         g = body.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, name=f"obj{i}_box{k}")
         if k < len(boxes):
@@ -202,7 +226,7 @@ def _add_object(spec, i, polygon, cfg):
             g.pos, g.size = [0.0, 0.0, -_PAD_DEPTH], [0.5 * CM] * 3
         _contact(g, _OBJECT, cfg.object_friction)
         g.mass = 0.0
-    for k, (fx, fy) in enumerate(feet(polygon, cfg.feet)):
+    for k, (fx, fy) in enumerate(support):
         g = body.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, name=f"obj{i}_foot{k}",
                           pos=[(fx - c[0]) * CM, (fy - c[1]) * CM, _FOOT_RADIUS * CM], size=[_FOOT_RADIUS * CM, 0, 0])
         _contact(g, _FOOT, cfg.table_friction)
@@ -236,12 +260,14 @@ def _add_hand(spec, cfg):
             a.forcelimited, a.forcerange = True, [-cfg.press_force, cfg.press_force]
 
 
-def build(objects, cfg) -> mujoco.MjModel:
+def build(objects, cfg, grip: float | None = None) -> mujoco.MjModel:
     """Compile the world for one trial.
 
     Args:
       objects: list of at most ``cfg.max_objects`` checked CCW polygons ``[n, 2]`` (retina units).
       cfg: a ``sim.TrialConfig``.
+      grip: the command's ``theta`` (radians): objects are sliced into strips parallel to the fingers
+        where that costs little accuracy (``object_boxes``); None: the most accurate slabbing.
     Returns:
       ``MjModel`` with the hand's six joints first (``HAND_JOINTS``), then one free joint per object
       slot; padded to ``cfg.max_objects`` objects of ``cfg.boxes_per_object`` boxes and ``cfg.feet``
@@ -257,5 +283,5 @@ def build(objects, cfg) -> mujoco.MjModel:
     _contact(table, _TABLE, cfg.table_friction)
     _add_hand(spec, cfg)
     for i in range(cfg.max_objects):
-        _add_object(spec, i, objects[i] if i < len(objects) else None, cfg)
+        _add_object(spec, i, objects[i] if i < len(objects) else None, cfg, grip)
     return spec.compile()

@@ -1,7 +1,8 @@
 """Grasp trials: known grasps, impossible ones, MJX against native MuJoCo, batching, compilation, bad
 input, and the reflex's own commands on every scene family.
 
-Batch shapes (each one compile, ~20 s cold, a few s from the persistent cache): 8, 1 and 32.
+MJX pads every batch to whole chunks of ``TrialConfig.map_batch`` (32), so all of these share one
+compiled shape (~20-70 s cold on 2 cores, a few s from the persistent cache).
 """
 import math
 import os
