@@ -21,6 +21,15 @@ single-threaded anyway, ``_single_threaded_lapack``). Avoided by: chunks of 32 (
 the kernel splits its batch, as measured here, where 256-wide chunks with a 32 remainder froze and
 256 alone did not), and never a remainder chunk (the padding). XLA flags do not reach that pool.
 
+Measured (this 2-core CPU, shared with 5-7 other jobs, load 9-11: absolute speeds are a fraction of an
+idle machine's): ``bench/sim_trials.py --per-family 8 --agree 96``: reflex success on single graspable
+objects 0.93 (every family 1.0 except lobed_blob 0.38), too_wide 0.12 (1 of 8), two/three 1.0; MJX and
+native agreed on 96 of 96 mixed trials (47 reflex grasps 0.91, 19 off-centre 0.11, 14 palm-on-top 0,
+14 empty-air 0, 2 too-wide 0). Native hand-box pairs in contact per trial (120 mixed reflex grasps):
+slabs across the fingers gave up to 11 (ellipses, blobs: overflow past ``max_geom_pairs=8``), strips
+along the grip at most 8. Building: 50-85 ms a scene uncached, parked slots and repeats now cached.
+A 256-wide vmap alone ran at 5.2 trials/s on the loaded machine.
+
 Solver and budget, for speed on the CPU: Newton, 4 iterations and 6 line-search steps (1-2 gave NaNs
 and poor agreement with native); pyramidal cones; implicitfast with joint damping so dt = 4 ms stays
 stable. Contacts: feet-table (12 sphere-plane contacts, cheap) and hand-object boxes (box-box, 4
