@@ -22,6 +22,8 @@ import numpy as np
 
 __all__ = ["rasterise", "check_polygon", "polygon_area"]
 
+_ROUND_OFF = 1e-9  # areas (in squares) below this are float64 cancellation, not coverage
+
 
 def polygon_area(vertices: np.ndarray) -> float:
     """Signed area of a polygon ``[n, 2]`` (positive when counter-clockwise)."""
@@ -132,4 +134,6 @@ def rasterise(polygons: Sequence, shape: tuple[int, int] = (50, 50), origin=(0.0
     if np.any(total > 1.0 + 1e-6):
         i, j = np.unravel_index(np.argmax(total), total.shape)
         raise ValueError(f"polygons overlap: square ({i}, {j}) is covered {total[i, j]:.3f} times")
+    # Cancellation in the corner differences leaves ~1e-15 on squares the polygons never touch.
+    total[np.abs(total) < _ROUND_OFF] = 0.0
     return np.clip(total, 0.0, 1.0)
