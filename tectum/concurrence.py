@@ -17,6 +17,13 @@ weights), so diagonal offsets are as exact as axis ones. Right fingers read ``b`
   c[k]    = mean_j d[j, k] * mean_j e[j, k].
 
 The product is the AND of concurrence; it keeps gradients finite everywhere.
+
+Fast path: each bilinear read-out is a stencil of at most four taps, applied as shifted slices of the
+zero-padded b map (``tectum.detectors.shifted_sum``), never as a depthwise convolution. The motor
+command needs only each cell's firing-weighted mean opening, so ``finger_room`` sums the openings'
+stencils first (one stencil for ``sum_j shifted_j``, one for ``sum_j o_j shifted_j``, per finger):
+``c`` and the mean openings without the ``2 n_openings`` maps of d and e. All functions take maps
+with trailing lane axes ``[K, H, W, *lanes]`` (independent retinas).
 """
 from __future__ import annotations
 
@@ -29,7 +36,7 @@ import numpy as np
 
 from tectum.config import ReflexConfig
 
-__all__ = ["openings", "finger_offsets", "concurrence"]
+__all__ = ["openings", "finger_offsets", "concurrence", "finger_room", "orient_finger_room", "shift_stencils"]
 
 
 def openings(config: ReflexConfig) -> np.ndarray:
@@ -65,24 +72,93 @@ def shift_stencils(config: ReflexConfig) -> np.ndarray:
                            config.n_openings)
 
 
+@functools.lru_cache(maxsize=None)
+def _stencil_taps(n_orient, max_opening, finger_width, n_openings):
+    """Sparse taps of the read-out stencils: ``(per_opening, summed)``.
+
+    ``per_opening[side][j][k]``: taps ``(di, dj, w)`` (offsets into the b map padded by ``r``) of
+    opening ``j``'s stencil; ``summed[side][k] = (taps of sum_j st_j, taps of sum_j o_j st_j)``."""
+    st = _shift_stencils(n_orient, max_opening, finger_width, n_openings)
+    m, n = n_openings, n_orient
+    st = st.reshape(2, m, n, *st.shape[-2:]).astype(np.float64)
+    cfg = ReflexConfig(max_opening=max_opening, finger_width=finger_width, n_orient=n_orient,
+                       n_openings=n_openings)
+    o = openings(cfg)
+
+    def taps(ker):
+        return tuple((int(i), int(j), float(ker[i, j])) for i, j in np.argwhere(ker != 0))
+
+    per_opening = tuple(tuple(tuple(taps(st[side, j, k]) for k in range(n)) for j in range(m)) for side in range(2))
+    summed = tuple(tuple((taps(st[side, :, k].sum(0)), taps(np.tensordot(o, st[side, :, k], 1)))
+                         for k in range(n)) for side in range(2))
+    return per_opening, summed, st.shape[-1] // 2
+
+
+def _padded(b, r):
+    pad = [(r, r), (r, r)] + [(0, 0)] * (b.ndim - 2)
+    return jax.lax.optimization_barrier(jnp.pad(b, pad))  # a pad fused into its slices is slow on CPU
+
+
+def _programs(config):
+    return _stencil_taps(config.n_orient, float(config.max_opening), float(config.finger_width),
+                         config.n_openings)
+
+
 def concurrence(a: jnp.ndarray, b: jnp.ndarray, config: ReflexConfig):
     """Class d, e and c maps from class a and b maps.
 
     Args:
-      a, b: ``[n_orient, H, W]``.
+      a, b: ``[n_orient, H, W, *lanes]``.
     Returns:
-      ``(d, e, c)``: d and e ``[n_openings, n_orient, H, W]``, c ``[n_orient, H, W]``.
+      ``(d, e, c)``: d and e ``[n_openings, n_orient, H, W, *lanes]``, c ``[n_orient, H, W, *lanes]``.
     """
-    n, h, w = a.shape
+    from tectum.detectors import shifted_sum
+
+    n, h, w = a.shape[:3]
     m = config.n_openings
-    src = np.concatenate([np.tile(np.arange(n), m), np.tile((np.arange(n) + n // 2) % n, m)])
-    st = shift_stencils(config)
-    r = st.shape[-1] // 2
-    shifted = jax.lax.conv_general_dilated(
-        b[src][None], jnp.asarray(st)[:, None], (1, 1), [(r, r), (r, r)],
-        feature_group_count=len(src), precision=jax.lax.Precision.HIGHEST)[0]
-    shifted = shifted.reshape(2, m, n, h, w)
-    d = a[None] * shifted[0]
-    e = a[None] * shifted[1]
-    c = jnp.mean(d, 0) * jnp.mean(e, 0)
-    return d, e, c
+    per_opening, _, r = _programs(config)
+    bp = [_padded(b[k], r) for k in range(n)]
+    src = (list(range(n)), [(k + n // 2) % n for k in range(n)])
+    d, e = ([[a[k] * shifted_sum(bp[src[side][k]], per_opening[side][j][k], (h, w)) for k in range(n)]
+             for j in range(m)] for side in range(2))
+    c = [(sum(d[j][k] for j in range(m)) / m) * (sum(e[j][k] for j in range(m)) / m) for k in range(n)]
+    d, e, c = jax.lax.optimization_barrier((d, e, c))
+    return jnp.stack([jnp.stack(x) for x in d]), jnp.stack([jnp.stack(x) for x in e]), jnp.stack(c)
+
+
+def orient_finger_room(a, b, config: ReflexConfig):
+    """``finger_room`` on tuples of ``n_orient`` maps ``[H, W, *lanes]``; returns three such tuples."""
+    from tectum.detectors import shifted_sum
+    from tectum.motor import _safe_div as safe_div
+
+    n = len(a)
+    h, w = a[0].shape[:2]
+    m = config.n_openings
+    _, summed, r = _programs(config)
+    bp = [_padded(bk, r) for bk in b]
+    c, o_left, o_right = [], [], []
+    for k in range(n):
+        room = []
+        for side, src in ((0, k), (1, (k + n // 2) % n)):
+            total, moment = (a[k] * shifted_sum(bp[src], t, (h, w)) for t in summed[side][k])
+            room.append((total, safe_div(moment, total)))
+        (dl, ol), (dr, orr) = room
+        c.append((dl / m) * (dr / m))
+        o_left.append(ol)
+        o_right.append(orr)
+    return jax.lax.optimization_barrier((tuple(c), tuple(o_left), tuple(o_right)))
+
+
+def finger_room(a: jnp.ndarray, b: jnp.ndarray, config: ReflexConfig):
+    """Class c firing and each cell's mean finger openings, without the d and e maps.
+
+    With ``D = sum_j d[j]``, ``E = sum_j e[j]``: ``c = (D / m) (E / m)``, and the d- and e-weighted
+    mean openings ``o_left = sum_j o_j d[j] / D`` and ``o_right = sum_j o_j e[j] / E`` (0 where
+    ``D`` or ``E`` vanishes), as ``tectum.motor`` defines them.
+
+    Args:
+      a, b: ``[n_orient, H, W, *lanes]``.
+    Returns:
+      ``(c, o_left, o_right)``, each ``[n_orient, H, W, *lanes]``.
+    """
+    return tuple(jnp.stack(x) for x in orient_finger_room(list(a), list(b), config))

@@ -24,10 +24,20 @@ middle, ``t`` to the left):
 A left finger at ``theta_k`` is a class b cell at ``theta_k``; a right finger is a class b cell at
 ``theta_k + pi``, whose right side faces the slot too. So one map ``b[k]`` serves both fingers.
 
-Firing is a rectified weighted overlap, normalised to [0, 1] by the excitatory area:
-  a = relu(E_a - g I_a) / (w l),   b = relu(E_b - g I_b) / (w l / 2),   g = ``config.inhibition``.
-All 4 n_orient kernels are one stacked convolution (no per-orientation loop); they are rasterised by
-area once per hand and cached.
+Firing is the excitatory overlap, normalised to [0, 1] by the excitatory area, under shunting
+(divisive-exponential) inhibition:
+  a = E_a / (w l) exp(-g I_a),   b = E_b / (w l / 2) exp(-g I_b),   g = ``config.inhibition``.
+The kernels are rasterised by area once per hand and cached. ``dense_tongue_and_bound`` applies all
+``4 n_orient`` of them as one stacked dense convolution: the plain reference, the oracle of the tests.
+``tongue_and_bound`` computes the same maps as sparse shift-and-add programs: kernels that coincide
+(the slot and the finger row of opposite orientations are the same field) are applied once, and each
+is a sum over its nonzero taps only (a 45 degree field touches about 40 of its 121 squares, an axis one
+5 to 25), each tap a shifted slice of the zero-padded retina. Taps of area below ``TAP_TOL`` are
+dropped (at most ``121 * TAP_TOL`` of area per field, far below float32 resolution of the sums). The
+code works on any trailing lane axes ``[H, W, *lanes]``: the reflex puts its batch there, so every tap
+is a contiguous vector operation; the orientations are unrolled into separate arrays, fused by XLA
+and stacked once behind an ``optimization_barrier`` (a concatenate fused with its producers is many
+times slower on the CPU, and so is a pad fused into its slices: the padded sheet is materialised).
 """
 from __future__ import annotations
 
@@ -41,7 +51,9 @@ import numpy as np
 from tectum.config import ReflexConfig
 from tectum.hand import field_kernel
 
-__all__ = ["kernels", "tongue_and_bound", "kernel_radius"]
+__all__ = ["kernels", "tongue_and_bound", "orient_maps", "dense_tongue_and_bound", "kernel_radius", "TAP_TOL"]
+
+TAP_TOL = 1e-7  # area below which a kernel tap is dropped from the fast path
 
 
 def kernel_radius(config: ReflexConfig) -> int:
@@ -88,8 +100,8 @@ def correlate(retina: jnp.ndarray, k: np.ndarray) -> jnp.ndarray:
     return out[0]
 
 
-def tongue_and_bound(retina: jnp.ndarray, config: ReflexConfig) -> tuple[jnp.ndarray, jnp.ndarray]:
-    """Class a and class b maps for one retina.
+def dense_tongue_and_bound(retina: jnp.ndarray, config: ReflexConfig) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """Class a and class b maps for one retina by one dense stacked convolution: the reference.
 
     Args:
       retina: ``[H, W]`` float32 darkness proportions in [0, 1].
@@ -99,8 +111,73 @@ def tongue_and_bound(retina: jnp.ndarray, config: ReflexConfig) -> tuple[jnp.nda
     k = kernels(config)
     n, f, s, _ = k.shape
     maps = correlate(retina, k.reshape(n * f, s, s)).reshape(n, f, *retina.shape)
+    return _fire(maps[:, 0], maps[:, 1], maps[:, 2], maps[:, 3], config)
+
+
+def _fire(ea, ia, eb, ib, config):
     g = config.inhibition
     w, l = config.max_opening, config.finger_length
-    a = maps[:, 0] / (w * l) * jnp.exp(-g * maps[:, 1])
-    b = maps[:, 2] / (w * l / 2) * jnp.exp(-g * maps[:, 3])
+    a = ea / (w * l) * jnp.exp(-g * ia)
+    b = eb / (w * l / 2) * jnp.exp(-g * ib)
     return a, b
+
+
+@functools.lru_cache(maxsize=None)
+def _tap_program(n_orient: int, w: float, l: float, fw: float, radius: int):
+    """Unique kernels as sparse taps: ``(taps, index)`` where ``taps[u]`` is a tuple of
+    ``(di, dj, weight)`` (offsets into the retina padded by ``radius``) and ``index[k][f]`` names the
+    unique kernel of field ``f`` of orientation ``k``."""
+    k = _kernels(n_orient, w, l, fw, radius)
+    uniq, index = [], []
+    for kk in range(n_orient):
+        row = []
+        for f in range(4):
+            ker = np.where(np.abs(k[kk, f]) > TAP_TOL, k[kk, f], 0.0)
+            for u, other in enumerate(uniq):
+                if np.array_equal(other, ker):
+                    row.append(u)
+                    break
+            else:
+                row.append(len(uniq))
+                uniq.append(ker)
+        index.append(tuple(row))
+    taps = tuple(tuple((int(i), int(j), float(ker[i, j])) for i, j in np.argwhere(ker != 0)) for ker in uniq)
+    return taps, tuple(index)
+
+
+def shifted_sum(xp: jnp.ndarray, taps, shape) -> jnp.ndarray:
+    """``sum_t w_t xp[di_t : di_t + H, dj_t : dj_t + W]`` over ``taps = ((di, dj, w), ...)``: a sparse
+    cross-correlation of a padded sheet ``xp [H + 2r, W + 2r, *lanes]``, returns ``[H, W, *lanes]``."""
+    h, w = shape
+    out = None
+    for di, dj, wt in taps:
+        term = xp[di:di + h, dj:dj + w] * wt
+        out = term if out is None else out + term
+    return out if out is not None else jnp.zeros((h, w) + xp.shape[2:], xp.dtype)
+
+
+def orient_maps(retina: jnp.ndarray, config: ReflexConfig):
+    """``tongue_and_bound`` as two tuples of ``n_orient`` maps ``[H, W, *lanes]`` (the reflex's
+    internal form: XLA's CPU loops run several times faster on these than on one stacked array)."""
+    radius = kernel_radius(config)
+    taps, index = _tap_program(config.n_orient, float(config.max_opening), float(config.finger_length),
+                               float(config.finger_width), radius)
+    h, w = retina.shape[:2]
+    pad = [(radius, radius), (radius, radius)] + [(0, 0)] * (retina.ndim - 2)
+    xp = jax.lax.optimization_barrier(jnp.pad(retina, pad))  # a pad fused into 500 slices is slow
+    maps = [shifted_sum(xp, t, (h, w)) for t in taps]
+    a, b = zip(*(_fire(*(maps[u] for u in row), config) for row in index))
+    return jax.lax.optimization_barrier((tuple(a), tuple(b)))
+
+
+def tongue_and_bound(retina: jnp.ndarray, config: ReflexConfig) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """Class a and class b maps (fast path; equal to ``dense_tongue_and_bound``).
+
+    Args:
+      retina: ``[H, W, *lanes]`` float32 darkness proportions in [0, 1]; trailing lane axes are
+        independent retinas (the reflex's batch).
+    Returns:
+      ``(a, b)``, each ``[n_orient, H, W, *lanes]`` firing rates in [0, 1].
+    """
+    a, b = orient_maps(retina, config)
+    return jnp.stack(a), jnp.stack(b)

@@ -1,12 +1,15 @@
 """Motor command: firing-weighted averages over the chosen region give (x, y, theta, width)."""
 from __future__ import annotations
 
+import functools
+import math
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-__all__ = ["GraspCommand"]
+__all__ = ["GraspCommand", "motor_command", "command_from_openings"]
 
 
 class GraspCommand(NamedTuple):
@@ -75,33 +78,80 @@ def motor_command(retina, c, d, e, membership, strength, config):
       ``GraspCommand`` of scalars; ``valid`` says the region fired and the hand's footprint is clear.
     """
     from tectum.concurrence import openings
-    from tectum.hand import clear
 
-    k, h, w = c.shape
-    th = jnp.arange(k) * (2 * jnp.pi / k)
-    cos, sin = jnp.cos(th)[:, None, None], jnp.sin(th)[:, None, None]
-    o = jnp.asarray(openings(config), jnp.float32)[:, None, None, None]
+    o = jnp.asarray(openings(config), jnp.float32).reshape((-1,) + (1,) * (d.ndim - 1))
     o_left = _safe_div(jnp.sum(d * o, 0), jnp.sum(d, 0))
     o_right = _safe_div(jnp.sum(e * o, 0), jnp.sum(e, 0))
-    shift = o_left - o_right
-    gx = (jnp.arange(w) + 0.5)[None, None, :] - shift * sin
-    gy = (jnp.arange(h) + 0.5)[None, :, None] + shift * cos
-    held = 2 * (o_left + o_right) - config.max_opening
+    return command_from_openings(retina, list(c), list(o_left), list(o_right), list(membership), strength, config)
+
+
+def _clear(retina, command, config):
+    from tectum.hand import clear
+
+    if retina.ndim == 2:
+        return clear(retina, command, config)
+    if retina.ndim != 3:
+        raise ValueError(f"the motor stage takes [H, W] or [H, W, lanes] retinas, got {retina.shape}")
+    return jax.vmap(clear, in_axes=(2, 0, None))(retina, command, config)
+
+
+def command_from_openings(retina, c, o_left, o_right, membership, strength, config):
+    """``motor_command`` from each cell's d- and e-weighted mean openings instead of d and e.
+
+    Args:
+      retina: ``[H, W, *lanes]`` (at most one lane axis).
+      c, o_left, o_right, membership: sequences of ``n_orient`` maps ``[H, W, *lanes]``
+        (``o_left``, ``o_right`` as ``tectum.concurrence.finger_room`` gives them).
+      strength: ``[*lanes]``.
+    Returns:
+      ``GraspCommand`` with leaves ``[*lanes]``.
+    """
+    sheet = (0, 1)
+    k = len(c)
+    h, w = c[0].shape[:2]
+    lanes = (1,) * (c[0].ndim - 2)
+    th = 2 * math.pi * np.arange(k) / k
+    cos, sin = np.cos(th).astype(np.float32), np.sin(th).astype(np.float32)
+    qx = jnp.arange(w, dtype=jnp.float32) + 0.5
+    qy = jnp.arange(h, dtype=jnp.float32) + 0.5
     half_l = config.finger_length / 2
+    region = jax.lax.optimization_barrier(tuple(ck * mk for ck, mk in zip(c, membership)))
+    shift = [ol - orr for ol, orr in zip(o_left, o_right)]
+    held = [2 * (ol + orr) - config.max_opening for ol, orr in zip(o_left, o_right)]
+    shift, held = jax.lax.optimization_barrier((shift, held))
+
+    # Weighted sums as dot products over the sheet (XLA's CPU reductions of fused products are several
+    # times slower than its dots). A cell's slot centre is (qx - shift sin_k, qy + shift cos_k).
+    dot = lambda u, v: jnp.einsum("hw...,hw...->...", u, v)
+    rows = lambda u: jnp.einsum("hw...,w->...", u, qx)
+    cols = lambda u: jnp.einsum("hw...,h->...", u, qy)
 
     def command(wgt):
-        total = jnp.sum(wgt)
-        mean = lambda v: _safe_div(jnp.sum(wgt * v), total)
-        theta = jnp.arctan2(mean(sin), mean(cos))
-        x = mean(gx) - half_l * jnp.cos(theta)
-        y = mean(gy) - half_l * jnp.sin(theta)
-        width = jnp.minimum(jnp.clip(mean(held), 0.0, None) + 2 * config.clearance, config.max_opening)
+        tot = [jnp.sum(u, sheet) for u in wgt]
+        mom = [dot(u, sh) for u, sh in zip(wgt, shift)]
+        total = sum(tot)
+        mean = lambda v: _safe_div(v, total)
+        m_cos = mean(sum(cos[kk] * tot[kk] for kk in range(k)))
+        m_sin = mean(sum(sin[kk] * tot[kk] for kk in range(k)))
+        m_gx = mean(sum(rows(u) - sin[kk] * mom[kk] for kk, u in enumerate(wgt)))
+        m_gy = mean(sum(cols(u) + cos[kk] * mom[kk] for kk, u in enumerate(wgt)))
+        m_held = mean(sum(dot(u, hd) for u, hd in zip(wgt, held)))
+        theta = jnp.arctan2(m_sin, m_cos)
+        x = m_gx - half_l * jnp.cos(theta)
+        y = m_gy - half_l * jnp.sin(theta)
+        width = jnp.minimum(jnp.clip(m_held, 0.0, None) + 2 * config.clearance, config.max_opening)
         return GraspCommand(x, y, theta, width, strength, total > 0)
 
-    region = c * membership
     averaged = command(region)
-    best = command(jax.nn.one_hot(jnp.argmax(region), region.size).reshape(region.shape) * region)
-    ok_avg = averaged.valid & clear(retina, averaged, config)
-    ok_best = best.valid & clear(retina, best, config)
+    # The region's strongest cell alone: a one-hot weight on the first maximum in (orientation, row,
+    # column) order, as argmax over the stacked maps would pick it. Written as max / min-index / mask:
+    # XLA's CPU argmax (a variadic reduce) is ~50x slower.
+    top = functools.reduce(jnp.maximum, [jnp.max(r, sheet) for r in region])
+    cell = jnp.arange(h * w, dtype=jnp.float32).reshape((h, w) + lanes)  # exact below 2**24
+    first = functools.reduce(jnp.minimum, [jnp.min(jnp.where(r == top, cell + kk * h * w, np.inf), sheet)
+                                           for kk, r in enumerate(region)])
+    best = command([jnp.where(cell + kk * h * w == first, top, 0.0) for kk in range(k)])
+    ok_avg = averaged.valid & _clear(retina, averaged, config)
+    ok_best = best.valid & _clear(retina, best, config)
     out = jax.tree_util.tree_map(lambda a, b: jnp.where(ok_avg, a, jnp.where(ok_best, b, a)), averaged, best)
     return out._replace(valid=ok_avg | ok_best)

@@ -1,7 +1,10 @@
 """The reflex, composed: retina -> detectors (a, b) -> concurrence (d, e, c) -> selection -> motor.
 
-Every stage is a pure function of one retina ``[H, W]``; ``reflex`` and ``sheets`` lift them over
-any leading batch dimensions with one ``vmap`` and are jit-compiled (the config's static fields are
+Every stage is a pure function of one retina ``[H, W]``; ``sheets`` lifts them over any leading batch
+dimensions with one ``vmap``. ``reflex``, the hot path, instead moves the batch to a trailing lane axis
+``[H, W, N]`` (every stage accepts trailing lanes), so that each shifted-slice tap of the detectors, the
+read-outs and the pooling is one contiguous vector operation, and it skips the d and e maps that only
+plots need (``tectum.concurrence.finger_room``). Both are jit-compiled (the config's static fields are
 part of the cache key, its traced fields are arguments).
 """
 from __future__ import annotations
@@ -13,11 +16,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from tectum.concurrence import concurrence
+from tectum.concurrence import concurrence, orient_finger_room
 from tectum.config import ReflexConfig
-from tectum.detectors import tongue_and_bound
-from tectum.motor import GraspCommand, motor_command
-from tectum.select import select
+from tectum.detectors import orient_maps, tongue_and_bound
+from tectum.motor import GraspCommand, command_from_openings, motor_command
+from tectum.select import orient_select, select
 
 __all__ = ["Sheets", "reflex", "sheets", "validate"]
 
@@ -80,9 +83,28 @@ def _lift(fn, retina, config):
     return jax.tree_util.tree_map(lambda v: v.reshape(batch + v.shape[1:]), out)
 
 
+def _command_lanes(retina: jnp.ndarray, config: ReflexConfig) -> GraspCommand:
+    """The reflex on ``retina [H, W, L]`` (L independent retinas on the lane axis): commands ``[L]``.
+    Maps travel between stages as tuples of per-orientation ``[H, W, L]`` arrays."""
+    finite = jnp.all(jnp.isfinite(retina), axis=(0, 1))
+    clean = jnp.where(finite, retina, 0.0)
+    with jax.named_scope("detectors"):
+        a, b = orient_maps(clean, config)
+    with jax.named_scope("concurrence"):
+        c, o_left, o_right = orient_finger_room(a, b, config)
+    with jax.named_scope("select"):
+        _, _, membership, strength = orient_select(c, config)
+    with jax.named_scope("motor_command"):
+        cmd = command_from_openings(clean, c, o_left, o_right, membership, strength, config)
+    return cmd._replace(valid=finite & cmd.valid & (strength > config.min_strength))
+
+
 @jax.jit
 def _reflex(retina, config):
-    return _lift(lambda r, c: _sheets_one(r, c).command, retina, config)
+    batch = retina.shape[:-2]
+    lanes = jnp.moveaxis(retina.reshape((-1,) + retina.shape[-2:]), 0, -1)
+    out = _command_lanes(lanes, config)
+    return jax.tree_util.tree_map(lambda v: v.reshape(batch), out)
 
 
 @jax.jit

@@ -22,15 +22,20 @@ Dynamics: a tempered softmax over the regions' pooled firing ``P``,
   pi = softmax(P / (temperature * max P)),
 which sums to one and tends to the hard argmax as the temperature goes to zero. A cell's membership of
 the chosen region is the pi-weighted count of regions holding it (the pooling's adjoint, the same box).
+
+Every function takes maps with trailing lane axes ``[K, H, W, *lanes]`` (independent retinas); the
+box sum is two separable passes of shifted slices.
 """
 from __future__ import annotations
+
+import functools
 
 import jax
 import jax.numpy as jnp
 
 from tectum.config import ReflexConfig
 
-__all__ = ["awkwardness", "pool", "select"]
+__all__ = ["awkwardness", "pool", "select", "orient_pool", "orient_select"]
 
 
 def awkwardness(shape, config: ReflexConfig) -> jnp.ndarray:
@@ -48,35 +53,65 @@ def awkwardness(shape, config: ReflexConfig) -> jnp.ndarray:
     return jnp.exp(-config.bias_turn * turn[:, None, None] - config.bias_reach * reach)
 
 
-def pool(x: jnp.ndarray, config: ReflexConfig) -> jnp.ndarray:
-    """Sum of ``x [n_orient, H, W]`` over each cell's region (zero beyond the retina, orientation
-    wrapping around the circle): ``[n_orient, H, W]``."""
-    n = x.shape[0]
+def _box(x, size):
+    """Sum over a centred ``size x size`` window (odd ``size``) of ``x [H, W, *lanes]``, zero beyond
+    the edge: two separable passes of shifted slices."""
+    r = size // 2
+    h, w = x.shape[:2]
+    xp = jax.lax.optimization_barrier(jnp.pad(x, [(r, r), (r, r)] + [(0, 0)] * (x.ndim - 2)))
+    rows = sum(xp[s:s + h] for s in range(size))
+    return sum(rows[:, s:s + w] for s in range(size))
+
+
+def orient_pool(x, config: ReflexConfig):
+    """``pool`` on a tuple of ``n_orient`` maps ``[H, W, *lanes]``."""
+    n = len(x)
     ro, rs = config.region_orients, config.region_size
     if ro == n:
-        ko = jnp.broadcast_to(jnp.sum(x, 0, keepdims=True), x.shape)
+        total = sum(x)
+        ko = [total] * n
     else:
         half = ro // 2
-        ko = sum(jnp.roll(x, s, axis=0) for s in range(-half, half + 1))
-    return jax.lax.reduce_window(ko, 0.0, jax.lax.add, (1, rs, rs), (1, 1, 1), "SAME")
+        ko = [sum(x[(k + s) % n] for s in range(-half, half + 1)) for k in range(n)]
+    return jax.lax.optimization_barrier(tuple(_box(v, rs) for v in ko))
+
+
+def pool(x: jnp.ndarray, config: ReflexConfig) -> jnp.ndarray:
+    """Sum of ``x [n_orient, H, W, *lanes]`` over each cell's region (zero beyond the retina,
+    orientation wrapping around the circle): ``[n_orient, H, W, *lanes]``."""
+    return jnp.stack(orient_pool(list(x), config))
+
+
+def orient_select(c, config: ReflexConfig):
+    """``select`` on a tuple of ``n_orient`` maps ``[H, W, *lanes]``; maps come back as tuples."""
+    sheet = (0, 1)
+    awk = awkwardness(c[0].shape[:2], config)
+    lanes = (1,) * (c[0].ndim - 2)
+    biased = jax.lax.optimization_barrier(tuple(ck * awk[k].reshape(awk.shape[1:] + lanes) for k, ck in enumerate(c)))
+    regions = orient_pool(biased, config)
+    top = functools.reduce(jnp.maximum, [jnp.max(r, axis=sheet) for r in regions])
+    scale = config.temperature * top + 1e-12
+    # jax.nn.softmax over all cells of all orientations, written out across the tuple.
+    z = [r / scale for r in regions]
+    zmax = jax.lax.stop_gradient(functools.reduce(jnp.maximum, [jnp.max(v, axis=sheet) for v in z]))
+    ex = [jnp.exp(v - zmax) for v in z]
+    total = sum(jnp.sum(v, axis=sheet) for v in ex)
+    winner = jax.lax.optimization_barrier(tuple(v / total for v in ex))
+    membership = orient_pool(winner, config)
+    strength = sum(jnp.sum(wk * rk, axis=sheet) for wk, rk in zip(winner, regions))
+    return regions, winner, membership, strength
 
 
 def select(c: jnp.ndarray, config: ReflexConfig):
     """Soft winner-take-all over regions of biased class c firing.
 
     Args:
-      c: ``[n_orient, H, W]`` class c firing.
+      c: ``[n_orient, H, W, *lanes]`` class c firing.
     Returns:
       ``(regions, winner, membership, strength)``: the pooled biased firing of every region
-      ``[n_orient, H, W]``; the softmax over regions ``[n_orient, H, W]`` (sums to one); each cell's
-      membership of the chosen region ``[n_orient, H, W]`` in [0, 1]; and the chosen region's
-      expected pooled firing, a scalar.
+      ``[n_orient, H, W, *lanes]``; the softmax over regions (sums to one over the first three
+      axes); each cell's membership of the chosen region in [0, 1]; and the chosen region's
+      expected pooled firing ``[*lanes]``.
     """
-    biased = c * awkwardness(c.shape[1:], config)
-    regions = pool(biased, config)
-    top = jnp.max(regions)
-    scale = config.temperature * top + 1e-12
-    winner = jax.nn.softmax((regions / scale).ravel()).reshape(regions.shape)
-    membership = pool(winner, config)
-    strength = jnp.sum(winner * regions)
-    return regions, winner, membership, strength
+    regions, winner, membership, strength = orient_select(list(c), config)
+    return jnp.stack(regions), jnp.stack(winner), jnp.stack(membership), strength

@@ -1,0 +1,104 @@
+"""The fast detector, read-out and pooling paths against their references: the dense stacked
+convolution (``tectum.detectors.dense_tongue_and_bound``) and a direct numpy convolution, for all
+eight orientations, on random retinas; the d/e-free ``finger_room`` against ``concurrence``; the
+reflex's lane layout against the per-sheet ``sheets``. Never a timing."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+import tectum
+from tectum import ReflexConfig
+from tectum.concurrence import concurrence, finger_room
+from tectum.detectors import dense_tongue_and_bound, kernels, tongue_and_bound
+
+CFG = ReflexConfig()
+MAP_RTOL = {np.float32: 1e-5}
+MAP_ATOL = {np.float32: 1e-6}
+POS_TOL = 1e-3  # retina units
+ANGLE_TOL = 1e-3  # radians
+
+
+def _numpy_maps(retina, config):
+    """Direct numpy cross-correlation of every kernel, in float64: ``[K, 4, H, W]``."""
+    k = kernels(config).astype(np.float64)
+    r = k.shape[-1] // 2
+    h, w = retina.shape
+    xp = np.pad(retina.astype(np.float64), r)
+    out = np.zeros(k.shape[:2] + (h, w))
+    for di in range(k.shape[-2]):
+        for dj in range(k.shape[-1]):
+            out += k[:, :, di, dj, None, None] * xp[None, None, di:di + h, dj:dj + w]
+    g, area = config.inhibition, config.max_opening * config.finger_length
+    return out[:, 0] / area * np.exp(-g * out[:, 1]), out[:, 2] / (area / 2) * np.exp(-g * out[:, 3])
+
+
+def _close(x, y):
+    np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=MAP_RTOL[np.float32], atol=MAP_ATOL[np.float32])
+
+
+retinas = st.builds(
+    lambda seed, density, size: (np.random.default_rng(seed).random((size, size)) < density)
+    * np.random.default_rng(seed + 1).random((size, size)),
+    st.integers(0, 2**31 - 1), st.floats(0.05, 0.9), st.sampled_from([24, 50]))
+
+
+@settings(max_examples=8, deadline=None)
+@given(retinas)
+def test_fast_detectors_equal_dense_and_numpy_for_all_orientations(retina):
+    retina = retina.astype(np.float32)
+    a, b = tongue_and_bound(jnp.asarray(retina), CFG)
+    a0, b0 = dense_tongue_and_bound(jnp.asarray(retina), CFG)
+    an, bn = _numpy_maps(retina, CFG)
+    assert a.shape == b.shape == (CFG.n_orient,) + retina.shape
+    for k in range(CFG.n_orient):
+        _close(a[k], a0[k]), _close(b[k], b0[k]), _close(a[k], an[k]), _close(b[k], bn[k])
+
+
+def test_fast_detectors_take_trailing_lanes():
+    x = np.random.default_rng(0).random((50, 50, 3)).astype(np.float32)
+    a, b = tongue_and_bound(jnp.asarray(x), CFG)
+    for i in range(3):
+        a0, b0 = dense_tongue_and_bound(jnp.asarray(x[..., i]), CFG)
+        _close(a[..., i], a0), _close(b[..., i], b0)
+
+
+@settings(max_examples=3, deadline=None)
+@given(retinas)
+def test_finger_room_equals_concurrence(retina):
+    a, b = tongue_and_bound(jnp.asarray(retina, jnp.float32), CFG)
+    d, e, c = concurrence(a, b, CFG)
+    c2, ol, orr = finger_room(a, b, CFG)
+    o = np.asarray(tectum.concurrence.openings(CFG), np.float32)[:, None, None, None]
+    d, e = np.asarray(d, np.float64), np.asarray(e, np.float64)
+    ds, es = d.sum(0), e.sum(0)
+    ok_l, ok_r = ds > 1e-6, es > 1e-6
+    _close(c2, c)
+    np.testing.assert_allclose(np.asarray(ol)[ok_l], ((d * o).sum(0) / np.where(ok_l, ds, 1))[ok_l], rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(orr)[ok_r], ((e * o).sum(0) / np.where(ok_r, es, 1))[ok_r], rtol=1e-4, atol=1e-5)
+
+
+def _paper_and_random(n=6):
+    from tectum import paper
+    from tectum.hand import rect_polygon
+
+    out = [paper.retina(name) for name in ("fig4", "fig5", "fig6")]
+    rng = np.random.default_rng(3)
+    for _ in range(n):
+        half_w = rng.uniform(0.8, 2)
+        poly = rect_polygon(rng.uniform(0, np.pi), rng.uniform(15, 35, 2), (-5, 5, -half_w, half_w))
+        out.append(tectum.rasterise([poly], (50, 50)))
+    return np.stack(out).astype(np.float32)
+
+
+def test_reflex_lanes_equal_per_sheet_sheets():
+    r = _paper_and_random()
+    fast = tectum.reflex(r, CFG)
+    ref = tectum.sheets(r, CFG).command
+    assert np.array_equal(np.asarray(fast.valid), np.asarray(ref.valid))
+    for f in ("x", "y", "width"):
+        np.testing.assert_allclose(getattr(fast, f), getattr(ref, f), atol=POS_TOL)
+    dt = np.angle(np.exp(1j * (np.asarray(fast.theta, np.float64) - np.asarray(ref.theta, np.float64))))
+    assert np.abs(dt).max() < ANGLE_TOL
+    np.testing.assert_allclose(fast.strength, ref.strength, rtol=1e-5, atol=1e-9)
