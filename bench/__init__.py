@@ -1,0 +1,1 @@
+"""Benchmark programs: ``python -m bench.reflex``, ``python -m bench.trials``, ``python -m bench.success``."""
