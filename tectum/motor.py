@@ -140,9 +140,11 @@ def command_from_openings(retina, c, o_left, o_right, membership, strength, conf
         x = m_gx - half_l * jnp.cos(theta)
         y = m_gy - half_l * jnp.sin(theta)
         width = jnp.minimum(jnp.clip(m_held, 0.0, None) + 2 * config.clearance, config.max_opening)
-        return GraspCommand(x, y, theta, width, strength, total > 0)
+        return GraspCommand(x, y, theta, width, strength, total > _EPS)
 
     averaged = command(region)
+    if not config.veto:
+        return averaged
     # The region's strongest cell alone: a one-hot weight on the first maximum in (orientation, row,
     # column) order, as argmax over the stacked maps would pick it. Written as max / min-index / mask:
     # XLA's CPU argmax (a variadic reduce) is ~50x slower.
