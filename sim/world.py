@@ -77,12 +77,15 @@ def _slab(p, u0, u1):
 
 _MAX_SLAB = 1.0  # cm: the widest starting slab, so that tapers and curves can be followed
 _MIN_SLAB = 0.25  # cm: vertex cuts closer than this share a slab
+_FREE_MERGE = 1e-4  # of the polygon's area: a merge costing less than this is free (float noise, e.g.
+# a grip angle rounded for the cache tilts a rectangle's strips by 1e-7 rad; an absolute 1e-9 cm^2 left
+# a 6 x 2 bar as six 1 cm strips, and a palm on it then met 6 boxes: contact overflow)
 
 
 def _boxes_along(p, max_boxes):
     """Greedy slabbing of ``p`` (already in its (u, v) frame): start with slabs between consecutive
     vertex ``u`` (split to at most ``_MAX_SLAB`` wide); merge the neighbours that cost least error,
-    free merges always, until at most ``max_boxes`` boxes remain. Returns (boxes ``[k, 4]`` as
+    free merges (under ``_FREE_MERGE`` of the area) always, until at most ``max_boxes`` boxes remain. Returns (boxes ``[k, 4]`` as
     (u0, u1, v0, v1), total area error)."""
     cuts = [p[:, 0].min()]
     for u in np.unique(p[:, 0])[1:]:
@@ -90,10 +93,11 @@ def _boxes_along(p, max_boxes):
             cuts += list(np.linspace(cuts[-1], u, int(np.ceil((u - cuts[-1]) / _MAX_SLAB)) + 1)[1:])
     slabs = [(cuts[i], cuts[i + 1]) + _slab(p, cuts[i], cuts[i + 1]) for i in range(len(cuts) - 1)]
     merged = [_slab(p, slabs[i][0], slabs[i + 1][1]) for i in range(len(slabs) - 1)]
+    free = _FREE_MERGE * abs(polygon_area(p))
     while len(slabs) > 1:
         cost = [m[1] - slabs[i][3] - slabs[i + 1][3] for i, m in enumerate(merged)]
         i = int(np.argmin(cost))
-        if sum(len(s[2]) for s in slabs) <= max_boxes and cost[i] > 1e-9:
+        if sum(len(s[2]) for s in slabs) <= max_boxes and cost[i] > free:
             break
         slabs[i:i + 2] = [(slabs[i][0], slabs[i + 1][1]) + merged[i]]
         merged[max(i - 1, 0):i + 2] = [_slab(p, slabs[j][0], slabs[j + 1][1])
