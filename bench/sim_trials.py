@@ -24,7 +24,9 @@ from sim.trials import TrialConfig, grasp_trials
 def _reflex(sc):
     cmd = tectum.reflex(np.stack([s.retina for s in sc]).astype(np.float32))
     cmd = jax.tree_util.tree_map(np.asarray, cmd)
-    return np.stack([cmd.x, cmd.y, cmd.theta, cmd.width], 1).astype(np.float64)
+    out = np.stack([cmd.x, cmd.y, cmd.theta, cmd.width], 1).astype(np.float64)
+    out[~np.asarray(cmd.valid, bool)] = np.nan  # the reflex declined: not attempted (it once ran anyway)
+    return out
 
 
 def _palm_on_top(poly, rng):

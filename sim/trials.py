@@ -21,22 +21,35 @@ single-threaded anyway, ``_single_threaded_lapack``). Avoided by: chunks of 32 (
 the kernel splits its batch, as measured here, where 256-wide chunks with a 32 remainder froze and
 256 alone did not), and never a remainder chunk (the padding). XLA flags do not reach that pool.
 
-Measured (this 2-core CPU, shared with 5-7 other jobs, load 9-11: absolute speeds are a fraction of an
-idle machine's): ``bench/sim_trials.py --per-family 8 --agree 96``: reflex success on single graspable
-objects 0.93 (every family 1.0 except lobed_blob 0.38), too_wide 0.12 (1 of 8), two/three 1.0; MJX and
-native agreed on 96 of 96 mixed trials (47 reflex grasps 0.91, 19 off-centre 0.11, 14 palm-on-top 0,
-14 empty-air 0, 2 too-wide 0). Native hand-box pairs in contact per trial (120 mixed reflex grasps):
-slabs across the fingers gave up to 11 (ellipses, blobs: overflow past ``max_geom_pairs=8``), strips
-along the grip at most 8. Building: 50-85 ms a scene uncached, parked slots and repeats now cached.
-A 256-wide vmap alone ran at 5.2 trials/s on the loaded machine.
+Measured (this 2-core CPU, shared with other engineers' jobs, load 6-8: absolute speeds are a fraction
+of an idle machine's; ratios are from the same run). ``bench/sim_trials.py --per-family 16 --agree 200
+--batch 1024``, grip 10 N: reflex success on single graspable objects 0.965 (bar, pointed_bar, L, T,
+cross, lobed_blob 1.0; small_blob, lumpy 0.94; ellipse 0.81: 2 of its 3 failures are ``overflow``,
+native lifts them), two/three 0.94; too_wide: the reflex declines all 192 scenes tried (seeds 100, 21),
+so 0 attempted, 0 succeed. MJX and native agreed on 195 of 200 mixed trials (0.975: 95 reflex grasps
+MJX 0.95 / native 1.0, 40 off-centre 0.025 both, 30 palm-on-top 0, 30 empty air 0, 5 too-wide 0; every
+disagreement is MJX failing a grasp native holds, mostly ``overflow``). One batch of 1024 different
+scenes, one compiled program (32 chunks of 32): build 70 s (Python slabbing), compile 34 s, run 122 s =
+8.4 trials/s (5.4 with building); native ``rollout`` on the same 1024, building included, 17 s (60
+trials/s, ~7x MJX's stepping alone); MJX-native agreement on those 1024: 0.972.
+Palm-on-top on a 6 x 2 bar once overflowed: the grip angle rounded for the box cache left the bar as six
+strips (``sim.world._FREE_MERGE``), so the palm met 6 boxes; it is one box now. ``tests/test_trials.py``
+with ``-n 2``: 20 tests in 140 s on the loaded machine.
 
 Solver and budget, for speed on the CPU: Newton, 4 iterations and 6 line-search steps (1-2 gave NaNs
 and poor agreement with native); pyramidal cones; implicitfast with joint damping so dt = 4 ms stays
 stable. Contacts: feet-table (12 sphere-plane contacts, cheap) and hand-object boxes (box-box, 4
 contacts a pair); ``max_geom_pairs`` keeps the nearest ``max_geom_pairs`` hand-box pairs by bounding
 sphere, so the box-box budget is ``4 * max_geom_pairs`` contacts whatever the scene. A step where more
-hand-box pairs than that may touch (``_maybe_touching``) sets ``overflow`` (a contact may have been
-dropped) and makes the trial unstable. On a GPU the same call runs there; ``impl="warp"`` would replace
+hand-box pairs than that come within 1 mm (``_maybe_touching``) sets ``overflow`` and makes the trial
+unstable. That count is a budget check, not an exact one: ``_dropped`` replays MJX's own cull (top
+``max_geom_pairs`` by bounding-sphere distance, ``geom_rbound``) and flags a step where it left out a
+pair that touched. Measured (96 native-replayed trials, reflex and palm-on-top, on ellipses, blobs,
+lumpy, lobed, pointed, two): reflex grasps touch at most 7-9 hand-box pairs, within the budget, yet the
+sphere ranking (long strips, a 4 cm palm sphere) culls a touching pair in 7-8 of 8 ellipse grasps and
+often one finger's every touching pair for some steps; re-ranking through ``geom_rbound`` (xy radii,
+zero radii, inscribed sizes) or 12 pairs did not fix it. Those trials still lift like native's, so
+a cull is not counted unstable (``_dropped`` is kept for diagnosis, not run in the trial). On a GPU the same call runs there; ``impl="warp"`` would replace
 the fixed-size contact list with ``naconmax``/``njmax`` budgets and native-like collision functions.
 
 Native MuJoCo (``engine="native"``) is the referee: the same padded models, compiled per scene with
@@ -86,9 +99,12 @@ class TrialConfig:
     palm_mass: float = 0.5  # with gravity compensation the servos only fight contacts
     palm_kp: float = 2000.0  # N/m: 5 N of contact moves the palm 2.5 mm
     palm_damping: float = 50.0  # N s/m: near-critical for the palm's 0.6 kg at palm_kp
-    finger_kp: float = 1000.0  # N/m: saturates at grip_force 5 mm from the target
-    finger_damping: float = 20.0  # N s/m: fingers close at grip_force / damping = 25 cm/s
-    grip_force: float = 5.0  # per finger: 2 * 1.0 * 5 N holds 1 kg, 7x the heaviest object
+    finger_kp: float = 2000.0  # N/m: saturates at grip_force 5 mm from the target
+    finger_damping: float = 40.0  # N s/m: fingers close at grip_force / damping = 25 cm/s
+    grip_force: float = 10.0  # per finger, a small electric gripper's: it must hold torque, not only
+    # weight: a 250 g blob held by its lobe 11 cm from its centroid needs ~0.25 N m about the closing
+    # axis; at 5 N the blob pivoted on its far edge and dragged (rise 4.3-4.9 cm, tilt 40 deg); at 10 N
+    # it comes off the table tilting 15-20 deg (at 20 N not much better: soft-contact creep)
     press_force: float = 20.0  # the z servo's limit: a palm on an object stops, it does not crush
     max_objects: int = 3  # object slots in every model (the "three" family)
     boxes_per_object: int = 8  # 2-4% area error on curved shapes (sim.world.object_boxes)
@@ -131,7 +147,7 @@ class TrialResult(NamedTuple):
     object_pose: that object's final (x, y, z) in cm and quaternion (w, x, y, z).
     gap: final gap between the fingers' inner faces, cm.
     blocked: the descent stopped ``blocked_margin`` or more above its goal (the hand landed on something).
-    overflow: (MJX) more hand-box pairs came near than ``max_geom_pairs`` at some step.
+    overflow: (MJX) more hand-box pairs came within 1 mm than ``max_geom_pairs`` at some step.
     finite: the state stayed finite.
     """
     success: np.ndarray
@@ -233,12 +249,13 @@ def _hand_box_pairs(model, cfg):
     return np.array([(h, b) for h in hand for b in boxes])
 
 
-_NEAR = 0.001  # m: boxes closer than this count as touching for the contact budget
+_NEAR = 0.001  # m: boxes closer than this count as near for the contact budget
+_TOUCH = 1e-4  # m: boxes closer than this count as touching (MJX makes a contact below distance 0)
 
 
-def _maybe_touching(m, d, pairs):
-    """``[p]`` bool: the pair's boxes are within ``_NEAR`` of each other, by the separating axis test
-    on the 15 axes of two oriented boxes. Exact where MJX's own ranking uses bounding spheres."""
+def _gap(m, d, pairs):
+    """``[p]`` m: the largest separation of each pair's boxes along the 15 axes of the separating axis
+    test for two oriented boxes (positive: apart by at least that much; <= 0: overlapping)."""
     a, b = pairs[:, 0], pairs[:, 1]
     ra, rb = d.geom_xmat[a], d.geom_xmat[b]  # columns are the boxes' axes
     ha, hb = m.geom_size[a], m.geom_size[b]
@@ -249,8 +266,28 @@ def _maybe_touching(m, d, pairs):
     reach_a = jnp.sum(jnp.abs(jnp.einsum("pkx,pix->pki", axes, ax_a)) * ha[:, None], -1)
     reach_b = jnp.sum(jnp.abs(jnp.einsum("pkx,pix->pki", axes, ax_b)) * hb[:, None], -1)
     apart = jnp.abs(jnp.einsum("pkx,px->pk", axes, t))
-    separated = apart > reach_a + reach_b + _NEAR * jnp.linalg.norm(axes, axis=-1)
-    return ~jnp.any(separated, 1)
+    norm = jnp.linalg.norm(axes, axis=-1)  # parallel edges give a null cross axis: skipped
+    sep = jnp.where(norm > 1e-6, (apart - reach_a - reach_b) / jnp.maximum(norm, 1e-6), -jnp.inf)
+    return jnp.max(sep, 1)
+
+
+def _maybe_touching(m, d, pairs, margin=_NEAR):
+    """``[p]`` bool: the pair's boxes are within ``margin`` of each other (``_gap``)."""
+    return _gap(m, d, pairs) <= margin
+
+
+def _dropped(m, d, pairs, k, touching):
+    """bool: MJX's ``max_geom_pairs`` cull (``mjx._src.collision_driver.collision``: the ``k`` pairs of
+    the box-box group nearest by bounding sphere, ``geom_rbound``) left out a pair that touches
+    (``touching [p]``), so a contact was lost this step. ``pairs`` is that whole group (the hand-box
+    pairs: nothing else is box-box here). For diagnosis (the module docstring), not run in trials."""
+    if pairs.shape[0] <= k:
+        return jnp.array(False)
+    dist = jnp.linalg.norm(d.geom_xpos[pairs[:, 1]] - d.geom_xpos[pairs[:, 0]], axis=-1) - (
+        m.geom_rbound[pairs[:, 0]] + m.geom_rbound[pairs[:, 1]])
+    _, idx = jax.lax.top_k(-dist, k)
+    kept = jnp.zeros(pairs.shape[0], bool).at[idx].set(True)
+    return jnp.any(touching & ~kept)
 
 
 def _mjx_trial(base, pairs, cfg, fields, qpos, ctrl):
@@ -264,9 +301,9 @@ def _mjx_trial(base, pairs, cfg, fields, qpos, ctrl):
         d, finite, overflow, z_close = carry
         t, u = inp
         d = mjx.step(m, d.replace(ctrl=u))
-        near = _maybe_touching(m, d, pairs)
         finite = finite & jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))
-        overflow = overflow | (jnp.sum(near) > cfg.max_geom_pairs)
+        gap = _gap(m, d, pairs)
+        overflow = overflow | (jnp.sum(gap <= _NEAR) > cfg.max_geom_pairs)
         z_close = jnp.where(t == close_at - 1, d.qpos[2], z_close)
         return (d, finite, overflow, z_close), None
 
