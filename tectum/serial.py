@@ -180,7 +180,7 @@ def _concurrence_lists(a, b, config, shape):
                 out.append(_cells(ai[keep], aj[keep], k, fire[keep], FINGER_CELL, opening=jo))
                 total += fire
             means.append(total / m)
-        c = means[0] * means[1]
+        c = np.sqrt(means[0] * means[1])
         keep = c > 0
         c_out.append(_cells(ai[keep], aj[keep], k, c[keep]))
     return np.concatenate(d_out), np.concatenate(e_out), np.concatenate(c_out)
