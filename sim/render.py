@@ -80,7 +80,7 @@ def simulate(objects, command, config: TrialConfig = TrialConfig()) -> Trajector
     cmd, ok = trials._commands(np.asarray(command, np.float64).reshape(1, 4), 1, config)
     if not ok[0]:
         raise ValueError(f"command {tuple(command)} is not finite or its width is outside (0, {config.max_opening}]")
-    model = world.build(polys, config)
+    model = trials._build([polys], config, cmd)[0]  # the very model grasp_trials steps (boxes cut along the grip)
     qpos0 = trials._initial_qpos(model, cmd[0], config)
     ctrl = trials._controls(cmd[0], config)
     data = mujoco.MjData(model)
