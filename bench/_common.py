@@ -57,7 +57,20 @@ def machine(devices=None):
         "python": sys.version.split()[0],
         "versions": {m: _version(m) for m in ("jax", "jaxlib", "numpy", "mujoco", "mujoco-mjx", "tectum")},
         "date": time.strftime("%Y-%m-%d %H:%M:%S %z"),
+        "git_commit": _git(),
     }
+
+
+def _git():
+    import subprocess
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    try:
+        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=10)
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
+                               capture_output=True, text=True, timeout=10)
+        return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "") if head.returncode == 0 else None
+    except (OSError, subprocess.SubprocessError):
+        return None
 
 
 class Progress:

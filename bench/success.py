@@ -111,10 +111,10 @@ def _plot(result, path):
         ax.set_ylabel(key)
         ax.set_ylim(0, 1)
         ax.grid(axis="y", alpha=0.3)
-    axes[0].legend(ncol=len(methods), fontsize=8, loc="lower left")
+    axes[0].legend(ncol=len(methods), fontsize=8, loc="lower center", bbox_to_anchor=(0.5, 1.08), frameon=False)
     axes[1].set_xticks(np.arange(len(fams)), fams, rotation=30)
-    axes[0].set_title(f"grasp success and soundness, n={result['n_per_family']} a family, "
-                      f"{result['engine']} trials, {result['machine']['device_kind']}")
+    fig.suptitle(f"grasp success and soundness, n={result['n_per_family']} a family, "
+                      f"{result['engine']} trials, {result['machine']['device_kind']}", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
