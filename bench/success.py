@@ -193,7 +193,7 @@ def _table(result):
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--n", type=int, default=2048, help="scenes per family")
-    p.add_argument("--quick", action="store_true", help="16 scenes a family, native trials (< 2 min on 2 cores)")
+    p.add_argument("--quick", action="store_true", help="8 scenes a family (< 2 min on 2 cores)")
     p.add_argument("--tiny", action="store_true", help="4 scenes of three families (tests)")
     p.add_argument("--families", nargs="+", default=None)
     p.add_argument("--engine", choices=("auto", "mjx", "native"), default="auto",
@@ -210,7 +210,7 @@ def main(argv=None):
     p.add_argument("--png", default=None, help="plot (default: the JSON path with .png)")
     a = p.parse_args(argv)
     if a.quick:
-        a.n, a.chunk = min(a.n, 16), min(a.chunk, 16)
+        a.n, a.chunk = min(a.n, 8), min(a.chunk, 8)
     if a.tiny:
         a.n, a.chunk = 4, 4
         a.families = a.families or ["bar", "too_wide", "two"]
