@@ -61,7 +61,7 @@ def _awkwardness(x, y, theta, shape, config):
 
 def _batched(one):
     """Lift ``one(retina [H, W], key, config)`` over a batch ``[n, H, W]`` with one key per scene."""
-    @functools.partial(jax.jit, static_argnames=())
+    @jax.jit
     def run(retina, key, config):
         keys = jax.random.split(key, retina.shape[0])
         return jax.vmap(one, in_axes=(0, 0, None))(retina, keys, config)
