@@ -85,14 +85,17 @@ def motor_command(retina, c, d, e, membership, strength, config):
     return command_from_openings(retina, list(c), list(o_left), list(o_right), list(membership), strength, config)
 
 
-def _clear(retina, command, config):
+def _clear(retina, commands, config):
+    """``tectum.hand.clear`` of every candidate command: leaves ``[n, *lanes]``, returns ``[n, *lanes]``
+    (one footprint program for all candidates, not one per candidate)."""
     from tectum.hand import clear
 
+    each = jax.vmap(clear, in_axes=(None, 0, None))
     if retina.ndim == 2:
-        return clear(retina, command, config)
+        return each(retina, commands, config)
     if retina.ndim != 3:
         raise ValueError(f"the motor stage takes [H, W] or [H, W, lanes] retinas, got {retina.shape}")
-    return jax.vmap(clear, in_axes=(2, 0, None))(retina, command, config)
+    return jax.vmap(each, in_axes=(2, 1, None), out_axes=1)(retina, commands, config)
 
 
 def command_from_openings(retina, c, o_left, o_right, membership, strength, config):
@@ -112,48 +115,54 @@ def command_from_openings(retina, c, o_left, o_right, membership, strength, conf
     lanes = (1,) * (c[0].ndim - 2)
     th = 2 * math.pi * np.arange(k) / k
     cos, sin = np.cos(th).astype(np.float32), np.sin(th).astype(np.float32)
-    qx = jnp.arange(w, dtype=jnp.float32) + 0.5
-    qy = jnp.arange(h, dtype=jnp.float32) + 0.5
+    qx = (jnp.arange(w, dtype=jnp.float32) + 0.5).reshape((1, w) + lanes)
+    qy = (jnp.arange(h, dtype=jnp.float32) + 0.5).reshape((h, 1) + lanes)
     half_l = config.finger_length / 2
     region = jax.lax.optimization_barrier(tuple(ck * mk for ck, mk in zip(c, membership)))
     shift = [ol - orr for ol, orr in zip(o_left, o_right)]
     held = [2 * (ol + orr) - config.max_opening for ol, orr in zip(o_left, o_right)]
-    shift, held = jax.lax.optimization_barrier((shift, held))
 
-    # Weighted sums as dot products over the sheet (XLA's CPU reductions of fused products are several
-    # times slower than its dots). A cell's slot centre is (qx - shift sin_k, qy + shift cos_k).
-    dot = lambda u, v: jnp.einsum("hw...,hw...->...", u, v)
-    rows = lambda u: jnp.einsum("hw...,w->...", u, qx)
-    cols = lambda u: jnp.einsum("hw...,h->...", u, qy)
-
-    def command(wgt):
-        tot = [jnp.sum(u, sheet) for u in wgt]
-        mom = [dot(u, sh) for u, sh in zip(wgt, shift)]
-        total = sum(tot)
-        mean = lambda v: _safe_div(v, total)
-        m_cos = mean(sum(cos[kk] * tot[kk] for kk in range(k)))
-        m_sin = mean(sum(sin[kk] * tot[kk] for kk in range(k)))
-        m_gx = mean(sum(rows(u) - sin[kk] * mom[kk] for kk, u in enumerate(wgt)))
-        m_gy = mean(sum(cols(u) + cos[kk] * mom[kk] for kk, u in enumerate(wgt)))
-        m_held = mean(sum(dot(u, hd) for u, hd in zip(wgt, held)))
+    def finish(total, m_cos, m_sin, m_gx, m_gy, m_held):
         theta = jnp.arctan2(m_sin, m_cos)
         x = m_gx - half_l * jnp.cos(theta)
         y = m_gy - half_l * jnp.sin(theta)
         width = jnp.minimum(jnp.clip(m_held, 0.0, None) + 2 * config.clearance, config.max_opening)
         return GraspCommand(x, y, theta, width, strength, total > _EPS)
 
-    averaged = command(region)
+    # The weighted means, summed over orientations first: each is then one reduction over the sheet
+    # of one fused map (a cell's slot centre is (qx - shift sin_k, qy + shift cos_k)).
+    sums = jax.lax.optimization_barrier((
+        sum(region),
+        sum(cos[kk] * u for kk, u in enumerate(region)),
+        sum(sin[kk] * u for kk, u in enumerate(region)),
+        sum(u * (qx - sin[kk] * sh) for kk, (u, sh) in enumerate(zip(region, shift))),
+        sum(u * (qy + cos[kk] * sh) for kk, (u, sh) in enumerate(zip(region, shift))),
+        sum(u * hd for u, hd in zip(region, held))))
+    total, *moments = (jnp.sum(v, sheet) for v in sums)
+    averaged = finish(total, *(_safe_div(v, total) for v in moments))
     if not config.veto:
         return averaged
-    # The region's strongest cell alone: a one-hot weight on the first maximum in (orientation, row,
-    # column) order, as argmax over the stacked maps would pick it. Written as max / min-index / mask:
-    # XLA's CPU argmax (a variadic reduce) is ~50x slower.
+    # The region's strongest cell alone, as the command of a one-hot weight on it: the first maximum in
+    # (orientation, row, column) order, as argmax over the stacked maps would pick it. Written as
+    # max / min-index: XLA's CPU argmax (a variadic reduce) is ~50x slower. Its shift and held are
+    # read by index, not by a masked sum over the sheet.
     top = functools.reduce(jnp.maximum, [jnp.max(r, sheet) for r in region])
     cell = jnp.arange(h * w, dtype=jnp.float32).reshape((h, w) + lanes)  # exact below 2**24
     first = functools.reduce(jnp.minimum, [jnp.min(jnp.where(r == top, cell + kk * h * w, np.inf), sheet)
                                            for kk, r in enumerate(region)])
-    best = command([jnp.where(cell + kk * h * w == first, top, 0.0) for kk in range(k)])
-    ok_avg = averaged.valid & _clear(retina, averaged, config)
-    ok_best = best.valid & _clear(retina, best, config)
+    first = first.astype(jnp.int32)
+    kb, at = first // (h * w), first % (h * w)
+    ib, jb = at // w, at % w
+
+    def read(maps):
+        flat = [m.reshape((h * w,) + m.shape[2:]) for m in maps]
+        per_k = jnp.stack([jnp.take_along_axis(f, at[None], axis=0)[0] for f in flat])
+        return jnp.take_along_axis(per_k, kb[None], axis=0)[0]
+
+    sh_b, held_b = read(shift), read(held)
+    cos_b, sin_b = jnp.asarray(cos)[kb], jnp.asarray(sin)[kb]
+    best = finish(top, cos_b, sin_b, (jb + 0.5) - sin_b * sh_b, (ib + 0.5) + cos_b * sh_b, held_b)
+    ok = _clear(retina, jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), averaged, best), config)
+    ok_avg, ok_best = averaged.valid & ok[0], best.valid & ok[1]
     out = jax.tree_util.tree_map(lambda a, b: jnp.where(ok_avg, a, jnp.where(ok_best, b, a)), averaged, best)
     return out._replace(valid=ok_avg | ok_best)
