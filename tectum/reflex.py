@@ -99,23 +99,25 @@ def _command_lanes(retina: jnp.ndarray, config: ReflexConfig) -> GraspCommand:
     return cmd._replace(valid=finite & cmd.valid & (strength > config.min_strength))
 
 
-LANE_CHUNK = 32  # retinas per pass of the lane program; see _reflex
+LANE_CHUNK = {"cpu": 32}  # retinas per pass of the lane program, by backend (others: the whole batch)
 
 
 @jax.jit
 def _reflex(retina, config):
     """Batches above ``LANE_CHUNK`` run chunk by chunk (``lax.map``, one compiled chunk program):
     a chunk's maps stay in cache, where a whole batch's [H, W, N] maps are streamed from memory by
-    every stage (on this 2-core CPU, throughput at batch 1024 was half that at batch 32-64)."""
+    every stage (on this 2-core CPU, throughput at batch 1024 was half that at batch 32-64). A GPU
+    wants the whole batch at once, so there is no chunking off the CPU."""
+    chunk = LANE_CHUNK.get(jax.default_backend())
     batch = retina.shape[:-2]
     flat = retina.reshape((-1,) + retina.shape[-2:])
     n, (h, w) = flat.shape[0], flat.shape[1:]
-    if n <= LANE_CHUNK:
+    if chunk is None or n <= chunk:
         out = _command_lanes(jnp.moveaxis(flat, 0, -1), config)
     else:
-        m = -(-n // LANE_CHUNK)
-        flat = jnp.pad(flat, [(0, m * LANE_CHUNK - n), (0, 0), (0, 0)])  # empty retinas: not valid
-        chunks = jnp.moveaxis(flat.reshape(m, LANE_CHUNK, h, w), 1, -1)
+        m = -(-n // chunk)
+        flat = jnp.pad(flat, [(0, m * chunk - n), (0, 0), (0, 0)])  # empty retinas: not valid
+        chunks = jnp.moveaxis(flat.reshape(m, chunk, h, w), 1, -1)
         out = jax.lax.map(lambda x: _command_lanes(x, config), chunks)
         out = jax.tree_util.tree_map(lambda v: v.reshape(-1)[:n], out)
     return jax.tree_util.tree_map(lambda v: v.reshape(batch), out)
