@@ -121,6 +121,7 @@ def command_from_openings(retina, c, o_left, o_right, membership, strength, conf
     region = jax.lax.optimization_barrier(tuple(ck * mk for ck, mk in zip(c, membership)))
     shift = [ol - orr for ol, orr in zip(o_left, o_right)]
     held = [2 * (ol + orr) - config.max_opening for ol, orr in zip(o_left, o_right)]
+    shift, held = jax.lax.optimization_barrier((shift, held))
 
     def finish(total, m_cos, m_sin, m_gx, m_gy, m_held):
         theta = jnp.arctan2(m_sin, m_cos)

@@ -93,7 +93,7 @@ def orient_select(c, config: ReflexConfig):
     scale = config.temperature * top + 1e-12
     # jax.nn.softmax over all cells of all orientations, written out across the tuple.
     z = [r / scale for r in regions]
-    zmax = jax.lax.stop_gradient(functools.reduce(jnp.maximum, [jnp.max(v, axis=sheet) for v in z]))
+    zmax = jax.lax.stop_gradient(top / scale)  # = max(z): rounding a division by scale > 0 is monotone
     ex = [jnp.exp(v - zmax) for v in z]
     total = sum(jnp.sum(v, axis=sheet) for v in ex)
     winner = jax.lax.optimization_barrier(tuple(v / total for v in ex))
