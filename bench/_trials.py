@@ -1,12 +1,12 @@
-"""Grasp trials for the benchmarks: models built once per scene and reused by every method, scenes and
-models built in worker processes, and the MJX batch sharded over every local device.
+"""Grasp trials for the benchmarks: models built in worker processes, and the MJX batch sharded over
+every local device.
 
 This wraps ``sim.trials`` (its protocol, model and outcome are untouched; the steps of
 ``sim.grasp_trials`` are called in the same order) so that:
 
-* ``prepare`` builds each scene's MuJoCo model once; ``run`` then simulates any number of command
-  sets on them (``sim.grasp_trials`` rebuilds the models per call: ~80 ms a scene on the CPU, mostly
-  ``sim.world.object_boxes``, more than a native trial costs).
+* ``run`` builds each trial's model as ``sim.grasp_trials`` does, with the object's boxes cut along
+  that trial's grip (``sim.world.object_boxes(..., grip=theta)``: one box a finger, within MJX's
+  contact budget), in worker processes (~80 ms a scene on the CPU).
 * ``run(..., engine="mjx", devices=...)`` shards the batch over a 1-D ``jax.sharding.Mesh``: each
   device runs ``sim.trials``' own batched program on its slice (``shard_map``), so a trial's numbers
   are the unsharded run's. The batch is padded with copies of its last trial to a multiple of the
@@ -32,49 +32,33 @@ from sim import scenes as sim_scenes
 from sim import trials as st
 from sim.trials import TrialConfig, TrialResult
 
-__all__ = ["prepare", "run", "generate", "mesh", "sharded_call"]
+__all__ = ["build", "run", "generate", "mesh", "sharded_call"]
 
 
 def _build_one(args):
-    polys, cfg = args
-    return st._build([polys], cfg)[0]
-
-
-def _gen_one(args):
-    family, n, seed, build, cfg = args
-    sc = sim_scenes.generate(family, n, seed=seed)
-    models = [st._build([s.polygons], cfg)[0] for s in sc] if build else None
-    return sc, models
+    polys, cfg, theta = args
+    return st._build([polys], cfg, np.array([[0.0, 0.0, theta, 0.0]]))[0]
 
 
 def _pool(workers):
     return mp.get_context("spawn").Pool(workers)  # no fork of a process whose JAX runtime is up
 
 
-def generate(family, n, seed, cfg=TrialConfig(), workers=1, build=True, block=64):
-    """``(scenes, models)``: ``n`` scenes of ``family`` (``sim.scenes.generate`` in blocks of ``block``
-    with seeds ``seed * 100003 + block index``, so the set does not depend on ``workers``) and their
-    models (None unless ``build``)."""
-    jobs = [(family, min(block, n - k), seed * 100003 + k // block, build, cfg) for k in range(0, n, block)]
-    if workers > 1 and len(jobs) > 1:
-        with _pool(workers) as pool:
-            parts = pool.map(_gen_one, jobs)
-    else:
-        parts = [_gen_one(j) for j in jobs]
-    sc = [s for p in parts for s in p[0]]
-    models = [m for p in parts for m in p[1]] if build else None
-    return sc, models
+def generate(family, n, seed, block=64):
+    """``n`` scenes of ``family``: ``sim.scenes.generate`` in blocks of ``block`` with seeds
+    ``seed * 100003 + block index`` (the same sets as before models were built here)."""
+    return [s for k in range(0, n, block)
+            for s in sim_scenes.generate(family, min(block, n - k), seed=seed * 100003 + k // block)]
 
 
-def prepare(objects, cfg=TrialConfig(), workers=1):
-    """Checked objects and one MuJoCo model per scene."""
-    objects = st._check_objects(objects, cfg)
-    if workers > 1 and len(objects) > 8:
+def build(objects, thetas, cfg=TrialConfig(), workers=1):
+    """One MuJoCo model per trial, its objects' boxes cut along the grip angle ``thetas[i]`` (radians;
+    a non-finite angle, an unattempted command, cuts along 0)."""
+    jobs = [(o, cfg, float(t) if np.isfinite(t) else 0.0) for o, t in zip(objects, thetas)]
+    if workers > 1 and len(jobs) > 8:
         with _pool(workers) as pool:
-            models = pool.map(_build_one, [(o, cfg) for o in objects], chunksize=16)
-    else:
-        models = st._build(objects, cfg)
-    return objects, models
+            return pool.map(_build_one, jobs, chunksize=16)
+    return [_build_one(j) for j in jobs]
 
 
 def mesh(devices=None) -> Mesh:
@@ -110,11 +94,11 @@ def _run_mjx_sharded(models, qpos, ctrl, cfg, m):
     return tuple(np.asarray(o)[:n] for o in program(*args))
 
 
-def run(objects, models, commands, cfg=TrialConfig(), engine="mjx", devices=None, skip_unattempted=True):
-    """``sim.grasp_trials`` on prepared ``(objects, models)``.
+def run(objects, commands, cfg=TrialConfig(), engine="mjx", devices=None, skip_unattempted=True, workers=1):
+    """``sim.grasp_trials``, with models built in ``workers`` processes and MJX sharded.
 
     Args:
-      objects, models: from ``prepare`` (or ``generate``).
+      objects: one list of polygons per trial.
       commands: ``[n, 4]`` or a ``GraspCommand`` with leaves ``[n]``.
       engine: ``"mjx"`` or ``"native"``.
       devices: for MJX, shard over these (default: every local device; one device runs unsharded,
@@ -125,6 +109,7 @@ def run(objects, models, commands, cfg=TrialConfig(), engine="mjx", devices=None
     Returns:
       ``TrialResult``.
     """
+    objects = st._check_objects(objects, cfg)
     n = len(objects)
     if isinstance(commands, tuple) and hasattr(commands, "theta"):
         commands = jax.tree_util.tree_map(np.asarray, commands)
@@ -133,8 +118,8 @@ def run(objects, models, commands, cfg=TrialConfig(), engine="mjx", devices=None
     out = _empty(n, cfg)
     if len(sel) == 0:
         return out._replace(attempted=attempted)
-    sub_models = [models[i] for i in sel]
-    qpos = np.stack([st._initial_qpos(models[i], cmd[i], cfg) for i in sel])
+    sub_models = build([objects[i] for i in sel], cmd[sel, 2], cfg, workers)
+    qpos = np.stack([st._initial_qpos(m, cmd[i], cfg) for m, i in zip(sub_models, sel)])
     ctrl = np.stack([st._controls(cmd[i], cfg) for i in sel])
     if engine == "native":
         raw = st._run_native(sub_models, qpos, ctrl, cfg)

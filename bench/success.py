@@ -241,7 +241,7 @@ def main(argv=None):
     for fi, fam in enumerate(families):
         prog.update(0, f"{fam}: scenes")
         t0 = time.perf_counter()
-        sc, models = _trials.generate(fam, a.n, seed=a.seed * 1000 + fi, cfg=tcfg, workers=a.workers)
+        sc = _trials.generate(fam, a.n, seed=a.seed * 1000 + fi)
         gen_s = time.perf_counter() - t0
         prog.update(1)
         retina = np.stack([s.retina for s in sc]).astype(np.float32)
@@ -266,7 +266,7 @@ def main(argv=None):
         prog.update(0, f"{fam}: trials ({engine})")
         t0 = time.perf_counter()
         allc = GraspCommand(*(np.concatenate([np.asarray(getattr(c, f)) for c in cmds]) for f in GraspCommand._fields))
-        res = _trials.run(polys * len(methods), models * len(methods), allc, tcfg, engine=engine,
+        res = _trials.run(polys * len(methods), allc, tcfg, engine=engine, workers=a.workers,
                           devices=devices if engine == "mjx" else None,
                           skip_unattempted=engine == "native")  # MJX: one batch shape, one compile
         fam_out["trial_seconds"] = time.perf_counter() - t0

@@ -82,15 +82,12 @@ def _batch(n, seed, cfg, workers):
     """``n`` different scenes (the families in turn), their models and the reflex's commands."""
     fams = list(sim_scenes.FAMILIES)
     per = -(-n // len(fams))
-    sc, models = [], []
-    for i, f in enumerate(fams):
-        s, m = _trials.generate(f, per, seed=seed * 100 + i, cfg=cfg, workers=workers)
-        sc += s
-        models += m
+    sc = [s for i, f in enumerate(fams) for s in _trials.generate(f, per, seed=seed * 100 + i)]
     order = np.random.default_rng(seed).permutation(len(sc))[:n]
-    sc, models = [sc[i] for i in order], [models[i] for i in order]
-    cmd = tectum.reflex(np.stack([s.retina for s in sc]).astype(np.float32))
-    return sc, models, jax.tree_util.tree_map(np.asarray, cmd)
+    sc = [sc[i] for i in order]
+    cmd = jax.tree_util.tree_map(np.asarray, tectum.reflex(np.stack([s.retina for s in sc]).astype(np.float32)))
+    models = _trials.build([s.polygons for s in sc], cmd.theta, cfg, workers)  # boxes cut along each grip
+    return sc, models, cmd
 
 
 def _mjx_timed(models, qpos, ctrl, cfg, devices):

@@ -159,13 +159,13 @@ from bench import _trials
 from sim.trials import TrialConfig
 cfg = TrialConfig()
 assert len(jax.devices()) == 2, jax.devices()
-sc, models = _trials.generate("bar", 4, seed=3, workers=1)
-sc2, models2 = _trials.generate("two", 4, seed=3, workers=1)
+sc = _trials.generate("bar", 4, seed=3)
+sc2 = _trials.generate("two", 4, seed=3)
 objs = [s.polygons for s in sc + sc2]
 cmd = tectum.reflex(np.stack([s.retina for s in sc + sc2]).astype(np.float32))
 cmd = jax.tree_util.tree_map(np.asarray, cmd)
-one = _trials.run(objs, models + models2, cmd, cfg, devices=jax.devices()[:1], skip_unattempted=False)
-two = _trials.run(objs, models + models2, cmd, cfg, skip_unattempted=False)
+one = _trials.run(objs, cmd, cfg, devices=jax.devices()[:1], skip_unattempted=False)
+two = _trials.run(objs, cmd, cfg, skip_unattempted=False)
 print(json.dumps({"one": one.success.tolist(), "two": two.success.tolist(),
                   "lift": float(np.nanmax(np.abs(one.lift - two.lift))), "n": len(objs)}))
 """
