@@ -147,10 +147,11 @@ def command_from_openings(retina, c, o_left, o_right, membership, strength, conf
     # (orientation, row, column) order, as argmax over the stacked maps would pick it. Written as
     # max / min-index: XLA's CPU argmax (a variadic reduce) is ~50x slower. Its shift and held are
     # read by index, not by a masked sum over the sheet.
-    top = functools.reduce(jnp.maximum, [jnp.max(r, sheet) for r in region])
+    # Max and min over orientations first (exact in any order): one reduction over the sheet each.
+    top = jnp.max(functools.reduce(jnp.maximum, region), sheet)
     cell = jnp.arange(h * w, dtype=jnp.float32).reshape((h, w) + lanes)  # exact below 2**24
-    first = functools.reduce(jnp.minimum, [jnp.min(jnp.where(r == top, cell + kk * h * w, np.inf), sheet)
-                                           for kk, r in enumerate(region)])
+    first = jnp.min(functools.reduce(jnp.minimum, [jnp.where(r == top, cell + kk * h * w, np.inf)
+                                                   for kk, r in enumerate(region)]), sheet)
     first = first.astype(jnp.int32)
     kb, at = first // (h * w), first % (h * w)
     ib, jb = at // w, at % w

@@ -89,7 +89,7 @@ def orient_select(c, config: ReflexConfig):
     lanes = (1,) * (c[0].ndim - 2)
     biased = jax.lax.optimization_barrier(tuple(ck * awk[k].reshape(awk.shape[1:] + lanes) for k, ck in enumerate(c)))
     regions = orient_pool(biased, config)
-    top = functools.reduce(jnp.maximum, [jnp.max(r, axis=sheet) for r in regions])
+    top = jnp.max(functools.reduce(jnp.maximum, regions), axis=sheet)  # over orientations first
     scale = config.temperature * top + 1e-12
     # jax.nn.softmax over all cells of all orientations, written out across the tuple.
     z = [r / scale for r in regions]
