@@ -29,7 +29,6 @@ import time
 
 import jax
 import jax.numpy as jnp
-import mujoco
 import numpy as np
 
 import tectum
@@ -38,28 +37,7 @@ from sim import scenes as sim_scenes
 from sim import trials as st
 from sim.trials import TrialConfig
 
-__all__ = ["native_rollout", "main"]
-
-
-def native_rollout(models, qpos, ctrl, cfg, threads):
-    """``sim.trials``' native run with ``threads`` rollout threads: ``(final qpos, finite & no reset)``."""
-    from mujoco import rollout
-
-    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
-    states = []
-    for m, q in zip(models, qpos):
-        d = mujoco.MjData(m)
-        d.qpos[:] = q
-        d.ctrl[:] = ctrl[0, 0]
-        state = np.empty(mujoco.mj_stateSize(m, spec))
-        mujoco.mj_getState(m, d, state, spec)
-        states.append(state)
-    datas = [mujoco.MjData(models[0]) for _ in range(threads)]
-    traj, _ = rollout.rollout(models, datas, np.stack(states), ctrl)
-    nq = models[0].nq
-    final = traj[:, -1]
-    ok = np.all(np.isfinite(traj.reshape(len(models), -1)), 1) & (np.abs(final[:, 0] - cfg.n_steps * cfg.dt) < cfg.dt / 2)
-    return final[:, 1:1 + nq], ok, traj[:, cfg.steps_descend + cfg.steps_settle - 1, 1 + 2]
+__all__ = ["main"]
 
 
 def _peak_rss_mb():
@@ -162,7 +140,7 @@ def main(argv=None):
         if not a.no_native and b <= a.native_max:
             for name, threads in (("native_1thread", 1), ("native_mt", a.threads)):
                 t0 = time.perf_counter()
-                q1, ok, z = native_rollout(models, qpos, ctrl, cfg, threads)
+                q1, ok, _, z = st._run_native(models, qpos, ctrl, cfg, threads)
                 secs = time.perf_counter() - t0
                 res = st._outcome(objs, qpos, q1, ok, np.zeros(b, bool), z, attempted, cfg)
                 row[name] = {"threads": threads, "run_s": secs, "trials_per_s": b / secs,

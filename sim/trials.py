@@ -369,7 +369,9 @@ def _run_mjx(models, qpos, ctrl, cfg):
 
 # --- native ------------------------------------------------------------------------------------------
 
-def _run_native(models, qpos, ctrl, cfg):
+def _run_native(models, qpos, ctrl, cfg, threads=2):
+    """``mujoco.rollout`` of every trial on ``threads`` threads: ``(final qpos, stable, overflow,
+    palm z when the fingers start closing)``; stable means finite and never reset after divergence."""
     from mujoco import rollout
 
     spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
@@ -381,7 +383,7 @@ def _run_native(models, qpos, ctrl, cfg):
         state = np.empty(mujoco.mj_stateSize(m, spec))
         mujoco.mj_getState(m, d, state, spec)
         states.append(state)
-    datas = [mujoco.MjData(models[0]) for _ in range(2)]
+    datas = [mujoco.MjData(models[0]) for _ in range(threads)]
     traj, _ = rollout.rollout(models, datas, np.stack(states), ctrl)
     nq = models[0].nq
     close_at = cfg.steps_descend + cfg.steps_settle

@@ -119,8 +119,6 @@ def test_bad_shapes_raise():
 
 @pytest.fixture(scope="module")
 def reflex_trials():
-    if not hasattr(tectum, "reflex"):
-        pytest.skip("tectum.reflex not there yet")
     sc = [s for f in scenes.FAMILIES for s in scenes.generate(f, PER_FAMILY, seed=21)]
     retina = np.stack([s.retina for s in sc]).astype(np.float32)
     cmd = jax.tree_util.tree_map(np.asarray, tectum.reflex(retina))
