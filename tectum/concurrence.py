@@ -38,7 +38,7 @@ import numpy as np
 
 from tectum.config import ReflexConfig
 
-__all__ = ["openings", "finger_offsets", "concurrence", "finger_room", "orient_finger_room", "shift_stencils"]
+__all__ = ["openings", "finger_offsets", "concurrence", "finger_room", "orient_finger_room"]
 
 
 def openings(config: ReflexConfig) -> np.ndarray:
@@ -66,12 +66,6 @@ def _shift_stencils(n_orient, max_opening, finger_width, n_openings):
     wx = np.clip(1 - np.abs(off[:, 0:1] - d[None]), 0, None)  # [n, S]
     wy = np.clip(1 - np.abs(off[:, 1:2] - d[None]), 0, None)
     return (wy[:, :, None] * wx[:, None, :]).astype(np.float32)  # [n, S(y), S(x)]
-
-
-def shift_stencils(config: ReflexConfig) -> np.ndarray:
-    """Bilinear read-out stencils ``[2 * n_openings * n_orient, S, S]`` of the shifted b maps."""
-    return _shift_stencils(config.n_orient, float(config.max_opening), float(config.finger_width),
-                           config.n_openings)
 
 
 @functools.lru_cache(maxsize=None)

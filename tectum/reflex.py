@@ -58,9 +58,13 @@ def _sheets_one(retina: jnp.ndarray, config: ReflexConfig) -> Sheets:
         regions, winner, membership, strength = select(c, config)
     with jax.named_scope("motor_command"):
         cmd = motor_command(clean, c, d, e, membership, strength, config)
-    valid = finite & cmd.valid & (strength > config.min_strength)
-    cmd = cmd._replace(valid=valid)
-    return Sheets(a, b, d, e, c, regions, winner, membership, cmd)
+    return Sheets(a, b, d, e, c, regions, winner, membership, _vouched(cmd, finite, strength, config))
+
+
+def _vouched(cmd, finite, strength, config) -> GraspCommand:
+    """``cmd`` valid only where the retina was finite, the motor stage's footprint check passed and
+    the chosen region fired above ``config.min_strength``."""
+    return cmd._replace(valid=finite & cmd.valid & (strength > config.min_strength))
 
 
 def _check(retina) -> jnp.ndarray:
@@ -96,7 +100,7 @@ def _command_lanes(retina: jnp.ndarray, config: ReflexConfig) -> GraspCommand:
         _, _, membership, strength = orient_select(c, config)
     with jax.named_scope("motor_command"):
         cmd = command_from_openings(clean, c, o_left, o_right, membership, strength, config)
-    return cmd._replace(valid=finite & cmd.valid & (strength > config.min_strength))
+    return _vouched(cmd, finite, strength, config)
 
 
 LANE_CHUNK = {"cpu": 32}  # retinas per pass of the lane program, by backend (others: the whole batch)
