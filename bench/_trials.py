@@ -28,9 +28,9 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
-from sim import scenes as sim_scenes
-from sim import trials as st
-from sim.trials import TrialConfig, TrialResult
+from tectum.sim import scenes as sim_scenes
+from tectum.sim import trials as st
+from tectum.sim.trials import TrialConfig, TrialResult
 
 __all__ = ["build", "run", "generate", "mesh", "sharded_call"]
 

@@ -16,7 +16,6 @@ every local device (``tectum.shard``). Writes JSON and a PNG plot beside it.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import math
 import os
@@ -53,18 +52,6 @@ class Progress:
         sys.stderr.flush()
 
 
-def _sim_scenes():
-    """``sim/scenes.py`` as a module, without ``sim/__init__`` (which imports MuJoCo)."""
-    path = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "sim", "scenes.py")
-    if not os.path.exists(path):
-        return None
-    spec = importlib.util.spec_from_file_location("_bench_sim_scenes", path)
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod
-    spec.loader.exec_module(mod)
-    return mod
-
-
 def synthetic_retinas(n: int, seed: int = 0, shape=(50, 50)) -> np.ndarray:
     """Random bars (1.5-4 wide, 6-16 long) at random poses, rasterised exactly."""
     import tectum
@@ -82,13 +69,10 @@ def synthetic_retinas(n: int, seed: int = 0, shape=(50, 50)) -> np.ndarray:
 
 def scene_pool(n: int, source: str, seed: int = 0) -> tuple[np.ndarray, str]:
     if source in ("sim", "auto"):
-        mod = _sim_scenes()
-        if mod is not None:
-            per = -(-n // len(FAMILIES))
-            r = [s.retina for f in FAMILIES for s in mod.generate(f, per, seed)]
-            return np.stack(r[:n]).astype(np.float32), "sim.scenes: " + ", ".join(FAMILIES)
-        if source == "sim":
-            raise SystemExit("sim/scenes.py not found; use --scenes synthetic")
+        from tectum.sim import scenes
+        per = -(-n // len(FAMILIES))
+        r = [s.retina for f in FAMILIES for s in scenes.generate(f, per, seed)]
+        return np.stack(r[:n]).astype(np.float32), "tectum.sim.scenes: " + ", ".join(FAMILIES)
     return synthetic_retinas(n, seed), "synthetic bars"
 
 

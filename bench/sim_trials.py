@@ -16,9 +16,9 @@ import jax.numpy as jnp
 import numpy as np
 
 import tectum
-from sim import scenes
-from sim import trials as st
-from sim.trials import TrialConfig, grasp_trials
+from tectum.sim import scenes
+from tectum.sim import trials as st
+from tectum.sim.trials import TrialConfig, grasp_trials
 
 
 def _reflex(sc):

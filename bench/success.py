@@ -38,8 +38,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from bench import _common, _trials, baselines
-from sim import scenes as sim_scenes
-from sim.trials import TrialConfig
+from tectum.sim import scenes as sim_scenes
+from tectum.sim.trials import TrialConfig
 from tectum import GraspCommand, ReflexConfig
 from tectum.hand import SLOT_MIN, footprint, sound
 

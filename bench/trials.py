@@ -33,9 +33,9 @@ import numpy as np
 
 import tectum
 from bench import _common, _trials
-from sim import scenes as sim_scenes
-from sim import trials as st
-from sim.trials import TrialConfig
+from tectum.sim import scenes as sim_scenes
+from tectum.sim import trials as st
+from tectum.sim.trials import TrialConfig
 
 __all__ = ["main"]
 

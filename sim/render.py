@@ -22,8 +22,8 @@ from typing import NamedTuple
 import mujoco
 import numpy as np
 
-from sim import trials, world
-from sim.trials import TrialConfig
+from . import trials, world
+from .trials import TrialConfig
 
 __all__ = ["Trajectory", "simulate", "render", "key_frames", "save", "KEY_FRAMES"]
 

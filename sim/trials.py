@@ -69,8 +69,8 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from sim import world
-from sim.scenes import polygon_distance
+from . import world
+from .scenes import polygon_distance
 from tectum.raster import check_polygon
 
 __all__ = ["TrialConfig", "TrialResult", "grasp_trials"]

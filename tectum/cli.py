@@ -223,8 +223,8 @@ def cmd_evaluate(args):
     import numpy as np
 
     import tectum
-    from sim import scenes
-    from sim.trials import TrialConfig, grasp_trials
+    from tectum.sim import scenes
+    from tectum.sim.trials import TrialConfig, grasp_trials
 
     fams = args.families or list(scenes.FAMILIES)
     unknown = [f for f in fams if f not in scenes.FAMILIES]
@@ -272,7 +272,7 @@ def cmd_evaluate(args):
 def _save_failures(args, sc, rows, cmd, success, config):
     import numpy as np
 
-    from sim import render
+    from tectum.sim import render
     from tectum import plot
 
     out = Path(args.save_failures)

@@ -17,7 +17,7 @@ import pytest
 
 import tectum
 from bench import baselines
-from sim import scenes
+from tectum.sim import scenes
 from tectum import ReflexConfig
 from tectum.hand import rect_polygon, sound
 
@@ -156,7 +156,7 @@ jax.config.update("jax_compilation_cache_dir", os.path.expanduser("~/.cache/tect
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 import tectum
 from bench import _trials
-from sim.trials import TrialConfig
+from tectum.sim.trials import TrialConfig
 cfg = TrialConfig()
 assert len(jax.devices()) == 2, jax.devices()
 sc = _trials.generate("bar", 4, seed=3)

@@ -134,7 +134,7 @@ def _equivariance_rate(scenes, transform):
 
 
 def _scenes(n_per_family, seed):
-    from sim.scenes import GRASPABLE, generate
+    from tectum.sim.scenes import GRASPABLE, generate
     return [s for f in GRASPABLE for s in generate(f, n_per_family, seed=seed)]
 
 
@@ -241,7 +241,7 @@ def test_nonfinite_or_empty_retina_is_not_valid():
 
 
 def test_too_wide_objects_are_not_valid():
-    from sim.scenes import generate
+    from tectum.sim.scenes import generate
     rs = np.stack([s.retina for s in generate("too_wide", 12, seed=3)])
     cmd = tectum.reflex(rs)
     ok = jax.vmap(tectum.hand.sound)(jnp.asarray(rs), cmd)
@@ -275,14 +275,14 @@ def test_fig6_picks_the_squared_off_upper_object_from_the_right():
 # --- soundness (Done means) -------------------------------------------------------------------------
 
 def _soundness(family, n, seed):
-    from sim.scenes import generate
+    from tectum.sim.scenes import generate
     rs = np.stack([s.retina for s in generate(family, n, seed=seed)]).astype(np.float32)
     cmd = tectum.reflex(rs)
     return float(np.mean(np.asarray(jax.vmap(tectum.hand.sound)(jnp.asarray(rs), cmd) & cmd.valid)))
 
 
 def test_commands_are_sound_on_single_graspable_objects():
-    from sim.scenes import GRASPABLE
+    from tectum.sim.scenes import GRASPABLE
     rates = {f: _soundness(f, 24, seed=5) for f in GRASPABLE}
     print("soundness by family:", rates)
     assert np.mean(list(rates.values())) >= 0.97
@@ -309,7 +309,7 @@ def test_small_objects_no_longer_get_the_hand_on_top():
     from any orientation ... the average location of excitation lies within the boundaries of the
     object". With the paper's spatial regions and palm averages that is what happens; with regions
     in pose space, averages of what the hand holds, and the footprint veto it does not."""
-    from sim.scenes import generate
+    from tectum.sim.scenes import generate
     rs = [s.retina.astype(np.float32) for s in generate("small_blob", 12, seed=2)]
     spatial = CFG.replace(region_orients=8, veto=False)
     on_top = [float(max(f.palm, f.left, f.right)) > tectum.hand.FINGER_TOL

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from sim import render
-from sim.trials import TrialConfig, grasp_trials
+from tectum.sim import render
+from tectum.sim.trials import TrialConfig, grasp_trials
 from tectum.hand import rect_polygon
 
 BAR = rect_polygon(0.0, (25, 25), (-3, 3, -1, 1))  # 6 x 2 cm, as tests/test_trials.py

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from sim import scenes
+from tectum.sim import scenes
 from tectum.raster import check_polygon, polygon_area
 
 N = 12  # scenes per family: enough to hit every branch of the generators, fast

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import tectum
-from sim import scenes
+from tectum.sim import scenes
 from tectum import paper, serial
 
 CONFIG = tectum.ReflexConfig()

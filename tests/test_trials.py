@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 import tectum
-from sim import scenes, trials
-from sim.trials import TrialConfig, grasp_trials
+from tectum.sim import scenes, trials
+from tectum.sim.trials import TrialConfig, grasp_trials
 from tectum.hand import rect_polygon
 
 jax.config.update("jax_compilation_cache_dir", os.path.expanduser("~/.cache/tectum-jax"))
