@@ -315,8 +315,7 @@ def exhaustive_one(retina, config: ReflexConfig = ReflexConfig()) -> GraspComman
     width = jnp.asarray(EXHAUSTIVE_WIDTHS, jnp.float32)[wi]
     theta = _wrap(phi)
     cands = GraspCommand(x, y, theta, width, best, jnp.isfinite(best))
-    exact = jax.vmap(lambda cmd: sound(retina, cmd, config.max_opening, config.finger_length,
-                                       config.finger_width))(cands)
+    exact = jax.vmap(lambda cmd: sound(retina, cmd, config.hand))(cands)
     ok = exact & jnp.isfinite(best)
     choice = jnp.argmax(jnp.where(ok, best, -jnp.inf))
     out = jax.tree_util.tree_map(lambda v: v[choice], cands)

@@ -12,7 +12,6 @@ import platform
 import time
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 import tectum
@@ -70,25 +69,18 @@ def mixed_sample(n, rng):
 
 
 def _timed_mjx(objects, cmd, cfg):
-    """grasp_trials' MJX path in parts: ``(result, build_s, compile_s, run_s)``."""
+    """grasp_trials' MJX path in its stages: ``(result, build_s, compile_s, run_s, stepped)``."""
     t0 = time.perf_counter()
-    objs = st._check_objects(objects, cfg)
-    c, attempted = st._commands(cmd, len(objs), cfg)
-    models = st._build(objs, cfg, c)
-    qpos = np.stack([st._initial_qpos(m, x, cfg) for m, x in zip(models, c)])
-    ctrl = np.stack([st._controls(x, cfg) for x in c])
-    fields = {k: jnp.asarray(np.stack([getattr(m, k) for m in models]), jnp.float32) for k in st._BATCHED}
-    args = (st._base_model(cfg), jnp.asarray(st._hand_box_pairs(models[0], cfg)), fields,
-            jnp.asarray(qpos, jnp.float32), jnp.asarray(ctrl, jnp.float32))
+    setup = st.prepare(objects, cmd, cfg)
+    program, args = st.mjx_program(setup)
     build_s = time.perf_counter() - t0
     t0 = time.perf_counter()
-    compiled = st._mjx_program(cfg).lower(*args).compile()
+    compiled = program.lower(*args).compile()
     compile_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     out = jax.block_until_ready(compiled(*args))
     run_s = time.perf_counter() - t0
-    res = st._outcome(objs, qpos, *[np.asarray(o) for o in out], attempted, cfg)
-    return res, build_s, compile_s, run_s
+    return st.outcome(setup, out), build_s, compile_s, run_s, len(setup.index)
 
 
 def main():
@@ -132,9 +124,9 @@ def main():
     names = list(scenes.FAMILIES)
     big = [scenes.make_scene(names[i % len(names)], rng) for i in range(a.batch)]
     c = _reflex(big)
-    rb, build_s, compile_s, run_s = _timed_mjx([s.polygons for s in big], c, cfg)
-    out["batch"] = {"n": a.batch, "build_s": build_s, "compile_s": compile_s, "run_s": run_s,
-                    "trials_per_s": a.batch / run_s, "trials_per_s_with_build": a.batch / (run_s + build_s),
+    rb, build_s, compile_s, run_s, stepped = _timed_mjx([s.polygons for s in big], c, cfg)
+    out["batch"] = {"n": a.batch, "stepped": stepped, "build_s": build_s, "compile_s": compile_s, "run_s": run_s,
+                    "trials_per_s": stepped / run_s, "trials_per_s_with_build": stepped / (run_s + build_s),
                     "success": float(rb.success.mean()), "stable": float(rb.stable.mean())}
     t = time.perf_counter()
     rn = grasp_trials([s.polygons for s in big], c, engine="native")

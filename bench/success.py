@@ -268,7 +268,7 @@ def main(argv=None):
         allc = GraspCommand(*(np.concatenate([np.asarray(getattr(c, f)) for c in cmds]) for f in GraspCommand._fields))
         res = _trials.run(polys * len(methods), allc, tcfg, engine=engine, workers=a.workers,
                           devices=devices if engine == "mjx" else None,
-                          skip_unattempted=engine == "native")  # MJX: one batch shape, one compile
+                          batch=len(allc.x))  # MJX: one batch shape, one compile, however many are declined
         fam_out["trial_seconds"] = time.perf_counter() - t0
         fam_out["trials_simulated"] = int(res.attempted.sum())
         n = len(sc)
@@ -298,7 +298,7 @@ def _direct_search_flops(shape, cfg):
     of the same grid (XLA's cost analysis of one call, times the number of poses)."""
     _, _, p, _ = baselines._grid(shape, cfg)
     poses = baselines.EXHAUSTIVE_ANGLES * len(baselines.EXHAUSTIVE_WIDTHS) * p * p
-    one = jax.jit(lambda r, c: sound(r, c, cfg.max_opening, cfg.finger_length, cfg.finger_width))
+    one = jax.jit(lambda r, c: sound(r, c, cfg.hand))
     z = jnp.float32(0.0)
     cost = one.lower(jnp.zeros(shape, jnp.float32), GraspCommand(z, z, z, z + 3, z, True)).compile().cost_analysis()
     if isinstance(cost, (list, tuple)):

@@ -28,7 +28,6 @@ import resource
 import time
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 import tectum
@@ -57,34 +56,26 @@ def _device_peak_mb(devices):
 
 
 def _batch(n, seed, cfg, workers):
-    """``n`` different scenes (the families in turn), their models and the reflex's commands."""
+    """``n`` different scenes (the families in turn) and their ``TrialSetup`` with the reflex's commands
+    (declined ones are not attempted: the batch stepped is ``len(setup.index)``)."""
     fams = list(sim_scenes.FAMILIES)
     per = -(-n // len(fams))
     sc = [s for i, f in enumerate(fams) for s in _trials.generate(f, per, seed=seed * 100 + i)]
     order = np.random.default_rng(seed).permutation(len(sc))[:n]
     sc = [sc[i] for i in order]
     cmd = jax.tree_util.tree_map(np.asarray, tectum.reflex(np.stack([s.retina for s in sc]).astype(np.float32)))
-    models = _trials.build([s.polygons for s in sc], cmd.theta, cfg, workers)  # boxes cut along each grip
-    return sc, models, cmd
+    return sc, st.prepare([s.polygons for s in sc], cmd, cfg, workers=workers)
 
 
-def _mjx_timed(models, qpos, ctrl, cfg, devices):
+def _mjx_timed(setup, devices):
     """MJX on one batch: ``(raw outputs, compile_s, run_s)``; sharded over ``devices`` if several."""
-    if len(devices) == 1:
-        program = st._mjx_program(cfg)
-        base = st._base_model(cfg)
-        fields = {f: jnp.asarray(np.stack([getattr(m, f) for m in models]), jnp.float32) for f in st._BATCHED}
-        pairs = jnp.asarray(st._hand_box_pairs(models[0], cfg))
-        args = (base, pairs, fields, jnp.asarray(qpos, jnp.float32), jnp.asarray(ctrl, jnp.float32))
-        n = len(models)
-    else:
-        program, args, n = _trials.sharded_call(models, qpos, ctrl, cfg, _trials.mesh(devices))
+    program, args = st.mjx_program(setup, devices)
     t0 = time.perf_counter()
     compiled = program.lower(*args).compile()
     compile_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     out = jax.block_until_ready(compiled(*args))
-    return tuple(np.asarray(o)[:n] for o in out), compile_s, time.perf_counter() - t0
+    return out, compile_s, time.perf_counter() - t0
 
 
 def main(argv=None):
@@ -122,17 +113,15 @@ def main(argv=None):
         t0 = time.perf_counter()
         if a.map_batch or devices[0].platform != "cpu":
             cfg = TrialConfig().replace(map_batch=a.map_batch or b)
-        sc, models, cmd = _batch(b, a.seed + b, cfg, a.workers)
+        sc, setup = _batch(b, a.seed + b, cfg, a.workers)
         row["scene_seconds"] = time.perf_counter() - t0
         row["map_batch"] = cfg.map_batch
-        c, attempted = st._commands(cmd, b, cfg)
-        qpos = np.stack([st._initial_qpos(m, x, cfg) for m, x in zip(models, c)])
-        ctrl = np.stack([st._controls(x, cfg) for x in c])
-        objs = st._check_objects([s.polygons for s in sc], cfg)
+        sim = len(setup.index)  # trials stepped: the reflex's declined commands are never attempted
+        row["simulated"] = sim
         prog.update(1, f"batch {b}: mjx")
-        raw, comp_s, run_s = _mjx_timed(models, qpos, ctrl, cfg, devices)
-        mjx_res = st._outcome(objs, qpos, *raw, attempted, cfg)
-        row["mjx"] = {"compile_s": comp_s, "run_s": run_s, "trials_per_s": b / run_s,
+        raw, comp_s, run_s = _mjx_timed(setup, devices)
+        mjx_res = st.outcome(setup, raw)
+        row["mjx"] = {"compile_s": comp_s, "run_s": run_s, "trials_per_s": sim / run_s,
                       "success": mjx_res.success.mean(), "stable": mjx_res.stable.mean(),
                       "peak_host_mb": _peak_rss_mb(), "peak_device_mb": _device_peak_mb(devices),
                       "devices": len(devices)}
@@ -140,10 +129,10 @@ def main(argv=None):
         if not a.no_native and b <= a.native_max:
             for name, threads in (("native_1thread", 1), ("native_mt", a.threads)):
                 t0 = time.perf_counter()
-                q1, ok, _, z = st._run_native(models, qpos, ctrl, cfg, threads)
+                raw = st.run(setup, "native", threads=threads)
                 secs = time.perf_counter() - t0
-                res = st._outcome(objs, qpos, q1, ok, np.zeros(b, bool), z, attempted, cfg)
-                row[name] = {"threads": threads, "run_s": secs, "trials_per_s": b / secs,
+                res = st.outcome(setup, raw)
+                row[name] = {"threads": threads, "run_s": secs, "trials_per_s": sim / secs,
                              "success": res.success.mean(), "peak_host_mb": _peak_rss_mb()}
                 prog.update(1)
             row["mjx_over_native_mt"] = row["mjx"]["trials_per_s"] / row["native_mt"]["trials_per_s"]

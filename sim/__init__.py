@@ -5,11 +5,12 @@ referee (the repository's ``sim/`` folder, installed as ``tectum.sim``).
 """
 from . import scenes
 
-__all__ = ["grasp_trials", "TrialConfig", "TrialResult", "scenes"]
+_TRIALS = ("grasp_trials", "prepare", "run", "outcome", "TrialConfig", "TrialResult", "TrialSetup", "RawTrials")
+__all__ = list(_TRIALS) + ["scenes"]
 
 
 def __getattr__(name):
-    if name in ("grasp_trials", "TrialConfig", "TrialResult"):
+    if name in _TRIALS:
         from . import trials
         return getattr(trials, name)
     raise AttributeError(f"module 'tectum.sim' has no attribute {name!r}")

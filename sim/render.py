@@ -1,8 +1,8 @@
 """Pictures of a grasp trial: PNG frames (before, grasp, lift) and an animated GIF, rendered offscreen.
 
-The trial is replayed in native MuJoCo on the same model and controls as ``sim.grasp_trials`` (the
-referee engine; MJX agrees with it on 95-98% of trials, sim/trials.py), recording every state, and
-drawn by ``mujoco.Renderer``.
+The trial is replayed in native MuJoCo on the very model, state and controls of
+``tectum.sim.trials.prepare`` (the referee engine; MJX agrees with it on 95-98% of trials,
+docs/measurements.md), recording every state, and drawn by ``mujoco.Renderer``.
 
 Headless rendering. On Linux with no display (``DISPLAY`` and ``WAYLAND_DISPLAY`` unset) and no
 ``MUJOCO_GL`` chosen by the user, rendering uses EGL, which Mesa serves without a GPU or a screen
@@ -69,20 +69,19 @@ def simulate(objects, command, config: TrialConfig = TrialConfig()) -> Trajector
     Args:
       objects: list of CCW polygons ``[m, 2]`` (retina units = cm), as for ``sim.grasp_trials``.
       command: ``(x, y, theta, width)`` in cm and radians, or a ``GraspCommand`` of scalars.
+      config: ``TrialConfig``.
     Returns:
       ``Trajectory``.
     Raises:
       ValueError: bad objects (as ``grasp_trials``) or a command the hand cannot take.
     """
-    polys = trials._check_objects([objects], config)[0]
-    if hasattr(command, "theta"):
-        command = [float(np.asarray(getattr(command, k))) for k in ("x", "y", "theta", "width")]
-    cmd, ok = trials._commands(np.asarray(command, np.float64).reshape(1, 4), 1, config)
-    if not ok[0]:
-        raise ValueError(f"command {tuple(command)} is not finite or its width is outside (0, {config.max_opening}]")
-    model = trials._build([polys], config, cmd)[0]  # the very model grasp_trials steps (boxes cut along the grip)
-    qpos0 = trials._initial_qpos(model, cmd[0], config)
-    ctrl = trials._controls(cmd[0], config)
+    rows = command if hasattr(command, "theta") else np.asarray(command, np.float64).reshape(1, 4)
+    setup = trials.prepare([objects], rows, config)
+    if not setup.attempted[0]:
+        raise ValueError(f"command {tuple(setup.commands[0])} is declined (valid=False), not finite or its "
+                         f"width is outside (0, {config.max_opening}]")
+    # the very model, state and controls grasp_trials steps (boxes cut along the grip)
+    model, qpos0, ctrl, polys = setup.models[0], setup.qpos[0], setup.ctrl[0], setup.objects[0]
     data = mujoco.MjData(model)
     data.qpos[:] = qpos0
     data.ctrl[:] = ctrl[0]
@@ -97,7 +96,7 @@ def simulate(objects, command, config: TrialConfig = TrialConfig()) -> Trajector
     object_z = (qpos[:, z] - qpos[:1, z]) / world.CM
     closed = config.steps_descend + config.steps_settle + config.steps_close
     phases = {"before": 0, "grasp": closed, "lift": config.n_steps}
-    return Trajectory(model, qpos, object_z, phases, cmd[0], polys)
+    return Trajectory(model, qpos, object_z, phases, setup.commands[0], polys)
 
 
 def _colour(model, n_objects):

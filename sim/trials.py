@@ -3,58 +3,35 @@
 Protocol (``TrialConfig``, dt 4 ms, 200 steps = 0.8 s): the hand starts with its fingertips
 ``start_clearance`` above the objects' tops at ``(x, y, theta)`` with the fingers ``width`` apart;
 descends to ``tip_clearance`` above the table; closes with force-limited fingers; lifts ``lift_height``;
-holds. ``success``: the command was well formed, the simulation stable, some object ended at least
+holds. ``success``: the command was attempted, the simulation stable, some object ended at least
 ``success_lift`` above where it started, and the fingers did not close on nothing (gap > ``min_gap``).
+
+The staged API (as brax's ``pipeline.init`` / ``step``): ``prepare(objects, commands, config)`` checks
+the batch and builds a ``TrialSetup`` (one model per attempted trial, initial states, controls; a
+declined or malformed command is never attempted), ``run(setup, engine)`` steps it (``RawTrials``),
+``outcome(setup, raw)`` scores it (``TrialResult``); ``grasp_trials`` is those three calls. The
+renderer (``tectum.sim.render``) and the benchmarks call these, nothing private.
 
 One compiled program per (config, batch size): every model has the same topology (``sim.world``) and
 the scene enters only through batched model fields (``_BATCHED``), per trial inside
-``jax.lax.map(..., batch_size=config.map_batch)``, the batch padded inside the program to whole chunks.
+``jax.lax.map(..., batch_size=config.map_batch)``, the batch padded to whole chunks. Chunks of 32 and
+never a remainder chunk: on the CPU, two batched Cholesky calls of the Newton solver running at once
+deadlock XLA's intra-op pool (docs/measurements.md tells how it was found).
 
-The CPU deadlock, found (gdb on the frozen process, jax/jaxlib 0.10.2): the Newton solver's Cholesky is
-jaxlib's LAPACK FFI kernel (``lapack_spotrf_ffi``), which splits a large enough batch of matrices over
-XLA's intra-op thread pool (``jax::ParallelBatchMap``) and waits on a ``BlockingCounter`` from inside a
-pool worker. On 2 cores the pool has 2 workers; when XLA's thunk executor runs two such Cholesky calls
-at once (a ``lax.map`` scan and its remainder vmap, e.g. 288 = 256 + 32, or independent branches of
-one wide vmap), both workers sit waiting for sub-tasks that no free worker can run: every thread
-asleep, forever. It is not OpenBLAS (its threads idle in ``blas_thread_server``; it is made
-single-threaded anyway, ``_single_threaded_lapack``). Avoided by: chunks of 32 (below the size at which
-the kernel splits its batch, as measured here, where 256-wide chunks with a 32 remainder froze and
-256 alone did not), and never a remainder chunk (the padding). XLA flags do not reach that pool.
-
-Measured (this 2-core CPU, shared with other engineers' jobs, load 6-8: absolute speeds are a fraction
-of an idle machine's; ratios are from the same run). ``bench/sim_trials.py --per-family 16 --agree 200
---batch 1024``, grip 10 N: reflex success on single graspable objects 0.965 (bar, pointed_bar, L, T,
-cross, lobed_blob 1.0; small_blob, lumpy 0.94; ellipse 0.81: 2 of its 3 failures are ``overflow``,
-native lifts them), two/three 0.94; too_wide: the reflex declines all 192 scenes tried (seeds 100, 21),
-so 0 attempted, 0 succeed. MJX and native agreed on 195 of 200 mixed trials (0.975: 95 reflex grasps
-MJX 0.95 / native 1.0, 40 off-centre 0.025 both, 30 palm-on-top 0, 30 empty air 0, 5 too-wide 0; every
-disagreement is MJX failing a grasp native holds, mostly ``overflow``). One batch of 1024 different
-scenes, one compiled program (32 chunks of 32): build 70 s (Python slabbing), compile 34 s, run 122 s =
-8.4 trials/s (5.4 with building); native ``rollout`` on the same 1024, building included, 17 s (60
-trials/s, ~7x MJX's stepping alone); MJX-native agreement on those 1024: 0.972.
-Palm-on-top on a 6 x 2 bar once overflowed: the grip angle rounded for the box cache left the bar as six
-strips (``sim.world._FREE_MERGE``), so the palm met 6 boxes; it is one box now. ``tests/test_trials.py``
-with ``-n 2``: 20 tests in 140 s on the loaded machine.
-
-Solver and budget, for speed on the CPU: Newton, 4 iterations and 6 line-search steps (1-2 gave NaNs
-and poor agreement with native); pyramidal cones; implicitfast with joint damping so dt = 4 ms stays
-stable. Contacts: feet-table (12 sphere-plane contacts, cheap) and hand-object boxes (box-box, 4
-contacts a pair); ``max_geom_pairs`` keeps the nearest ``max_geom_pairs`` hand-box pairs by bounding
+Fixed sizes. Newton, 4 iterations and 6 line-search steps (fewer gave NaNs and poor agreement with
+native); pyramidal cones; implicitfast with joint damping so dt = 4 ms stays stable. Contacts:
+feet-table (12 sphere-plane contacts, cheap) and hand-object boxes (box-box, 4 contacts a pair);
+``max_geom_pairs`` (8: fingers and palm on up to 8 boxes) keeps the nearest hand-box pairs by bounding
 sphere, so the box-box budget is ``4 * max_geom_pairs`` contacts whatever the scene. A step where more
-hand-box pairs than that come within 1 mm (``_maybe_touching``) sets ``overflow`` and makes the trial
-unstable. That count is a budget check, not an exact one: ``_dropped`` replays MJX's own cull (top
-``max_geom_pairs`` by bounding-sphere distance, ``geom_rbound``) and flags a step where it left out a
-pair that touched. Measured (96 native-replayed trials, reflex and palm-on-top, on ellipses, blobs,
-lumpy, lobed, pointed, two): reflex grasps touch at most 7-9 hand-box pairs, within the budget, yet the
-sphere ranking (long strips, a 4 cm palm sphere) culls a touching pair in 7-8 of 8 ellipse grasps and
-often one finger's every touching pair for some steps; re-ranking through ``geom_rbound`` (xy radii,
-zero radii, inscribed sizes) or 12 pairs did not fix it. Those trials still lift like native's, so
-a cull is not counted unstable (``_dropped`` is kept for diagnosis, not run in the trial). On a GPU the same call runs there; ``impl="warp"`` would replace
-the fixed-size contact list with ``naconmax``/``njmax`` budgets and native-like collision functions.
+hand-box pairs than that come within 1 mm sets ``overflow`` and makes the trial unstable. ``_dropped``
+replays MJX's own cull, for diagnosis only (docs/measurements.md: it culls touching pairs on curved
+objects, yet those trials lift like native's). On a GPU the same call runs there; ``impl="warp"`` would
+replace the fixed-size contact list with ``naconmax``/``njmax`` budgets.
 
-Native MuJoCo (``engine="native"``) is the referee: the same padded models, compiled per scene with
-``MjSpec`` (editing ``geom_size`` in place loses contacts), stepped by ``mujoco.rollout``; it has no
-contact budget (box-box up to 8 contacts), and a reset after divergence (time jumps back) is unstable.
+Native MuJoCo (``engine="native"``) is the referee: the same models, compiled per scene with ``MjSpec``
+(editing ``geom_size`` in place loses contacts), stepped by ``mujoco.rollout``; it has no contact
+budget (box-box up to 8 contacts), and a reset after divergence (time jumps back) is unstable.
+Measurements (success per family, MJX-native agreement, trials/s): docs/measurements.md.
 """
 from __future__ import annotations
 
@@ -67,13 +44,19 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from mujoco import mjx
 
 from . import world
 from .scenes import polygon_distance
-from tectum.raster import check_polygon
+from tectum.hand import HAND, Hand
+from tectum.raster import check_polygon, polygon_area
 
-__all__ = ["TrialConfig", "TrialResult", "grasp_trials"]
+__all__ = ["TrialConfig", "TrialResult", "TrialSetup", "RawTrials", "prepare", "run", "outcome", "grasp_trials",
+           "mjx_program", "MIN_OBJECT_SIZE", "MIN_OBJECT_AREA"]
+
+MIN_OBJECT_SIZE = 0.2  # cm: the thinnest object side the world models (a foot is 0.2 cm in radius)
+MIN_OBJECT_AREA = 0.04  # cm^2
 
 _BATCHED = ("body_inertia", "body_invweight0", "body_iquat", "body_mass", "body_pos", "body_subtreemass",
             "dof_M0", "dof_invweight0", "geom_aabb", "geom_pos", "geom_quat", "geom_rbound", "geom_size",
@@ -91,10 +74,8 @@ class TrialConfig:
     object_friction: float = 0.5  # object feet and boxes, MuJoCo's default-like sliding friction
     table_friction: float = 0.5  # so objects slide a little when pushed rather than tip
     finger_friction: float = 1.0  # rubber pads; contact friction is the larger of the two
-    finger_length: float = 5.0  # paper Fig. 1, l
-    finger_width: float = 1.0  # paper Fig. 1, fw
-    max_opening: float = 5.0  # paper Fig. 1, w
-    finger_height: float = 4.0  # taller than objects, so the whole side of an object is gripped
+    hand: Hand = HAND  # paper Fig. 1 (w, l, fw) and the fingers' depth below the palm: 4 cm, taller
+    # than objects, so the whole side of an object is gripped
     finger_mass: float = 0.05  # light fingers, so closing does not knock objects away
     palm_mass: float = 0.5  # with gravity compensation the servos only fight contacts
     palm_kp: float = 2000.0  # N/m: 5 N of contact moves the palm 2.5 mm
@@ -127,12 +108,47 @@ class TrialConfig:
     steps_hold: int = 30  # 0.12 s: a slipping object shows it
     map_batch: int = 32  # trials per vmap chunk; whole chunks only (module docstring: the deadlock)
 
+    def __post_init__(self):
+        if not isinstance(self.hand, Hand):
+            raise TypeError(f"TrialConfig.hand is a tectum.hand.Hand, got {type(self.hand).__name__}")
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if f.name == "hand":
+                continue
+            if f.type in ("int", int):
+                if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+                    raise ValueError(f"TrialConfig.{f.name} is a count >= 1, got {v!r}")
+                continue
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not math.isfinite(v):
+                raise ValueError(f"TrialConfig.{f.name} must be a finite number, got {v!r}")
+            if v < 0 or (v == 0 and f.name not in _MAY_BE_ZERO):
+                raise ValueError(f"TrialConfig.{f.name} must be {'>= 0' if f.name in _MAY_BE_ZERO else '> 0'}, got {v!r}")
+
+    @property
+    def max_opening(self) -> float:
+        """``hand.max_opening``."""
+        return self.hand.max_opening
+
+    @property
+    def finger_length(self) -> float:
+        """``hand.finger_length``."""
+        return self.hand.finger_length
+
+    @property
+    def finger_width(self) -> float:
+        """``hand.finger_width``."""
+        return self.hand.finger_width
+
     @property
     def n_steps(self) -> int:
         return self.steps_descend + self.steps_settle + self.steps_close + self.steps_lift + self.steps_hold
 
     def replace(self, **changes) -> "TrialConfig":
         return dataclasses.replace(self, **changes)
+
+
+_MAY_BE_ZERO = ("object_friction", "table_friction", "finger_friction", "palm_damping", "finger_damping",
+                 "start_clearance", "tip_clearance", "min_gap", "blocked_margin")
 
 
 class TrialResult(NamedTuple):
@@ -142,7 +158,7 @@ class TrialResult(NamedTuple):
     lift: the most-lifted object's rise, cm.
     stable: finite state throughout and (MJX) within the contact budget / (native) never reset.
     attempted: the command was finite, ``0 < width <= max_opening`` and (for a GraspCommand) valid;
-      other trials are simulated with the hand off the table and never succeed.
+      other trials are never simulated (``prepare``): success False, lift 0, stable, the object at rest.
     held: index of the most-lifted object in the trial's list.
     object_pose: that object's final (x, y, z) in cm and quaternion (w, x, y, z).
     gap: final gap between the fingers' inner faces, cm.
@@ -166,6 +182,10 @@ class TrialResult(NamedTuple):
 
 def _check_objects(objects, cfg):
     """Validated polygons per trial, or ``ValueError`` naming the trial."""
+    if isinstance(objects, np.ndarray) or not hasattr(objects, "__len__"):
+        raise TypeError("objects is a sequence with one entry per trial: a list of polygons [m, 2] (cm)")
+    if len(objects) == 0:
+        raise ValueError("no trials: objects is empty (one entry, a list of polygons, per trial)")
     checked = []
     for n, polys in enumerate(objects):
         if isinstance(polys, np.ndarray) and polys.ndim == 2:
@@ -179,6 +199,11 @@ def _check_objects(objects, cfg):
         for p in polys:
             if p.min() < 0 or p.max() > cfg.table_size:
                 raise ValueError(f"trial {n}: object off the table's [0, {cfg.table_size}] cm patch")
+            span = p.max(0) - p.min(0)
+            if abs(polygon_area(p)) < MIN_OBJECT_AREA or span.min() < MIN_OBJECT_SIZE:
+                raise ValueError(f"trial {n}: object of {span[0]:.3g} x {span[1]:.3g} cm, area "
+                                 f"{abs(polygon_area(p)):.3g} cm^2: below the {MIN_OBJECT_SIZE} cm / "
+                                 f"{MIN_OBJECT_AREA} cm^2 the simulated world resolves")
         for i, p in enumerate(polys):
             for q in polys[i + 1:]:
                 if polygon_distance(p, q) <= 0:
@@ -188,18 +213,24 @@ def _check_objects(objects, cfg):
 
 
 def _commands(commands, n, cfg):
-    """``(cmd [n, 4] float64 with bad rows replaced by an off-table pose, attempted [n] bool)``."""
+    """``(cmd [n, 4] float64, attempted [n] bool)``: attempted rows are valid (for a ``GraspCommand``),
+    finite and ``0 < width <= max_opening``."""
     valid = np.ones(n, bool)
     if hasattr(commands, "theta"):
-        valid = np.broadcast_to(np.asarray(commands.valid, bool), (n,)).copy() if hasattr(commands, "valid") else valid
+        if hasattr(commands, "valid"):
+            v = np.asarray(commands.valid, bool).reshape(-1)
+            if v.shape != (n,):
+                raise ValueError(f"{v.shape[0]} commands for {n} trials (objects): one command per trial")
+            valid = v
         commands = np.stack([np.asarray(getattr(commands, k), np.float64).reshape(-1)
                              for k in ("x", "y", "theta", "width")], 1)
     cmd = np.asarray(commands, np.float64)
+    if cmd.ndim == 2 and cmd.shape[1] == 4 and cmd.shape[0] != n:
+        raise ValueError(f"{cmd.shape[0]} commands for {n} trials (objects): one command per trial")
     if cmd.shape != (n, 4):
         raise ValueError(f"commands must be [{n}, 4] (x, y, theta, width), got {cmd.shape}")
     ok = valid & np.all(np.isfinite(cmd), 1) & (cmd[:, 3] > 0) & (cmd[:, 3] <= cfg.max_opening + 1e-6)
-    safe = np.array([-0.5 * cfg.table_size, -0.5 * cfg.table_size, 0.0, cfg.max_opening])
-    return np.where(ok[:, None], cmd, safe), ok
+    return cmd, ok
 
 
 def _z_start(cfg):
@@ -229,14 +260,151 @@ def _controls(cmd, cfg):
     return c
 
 
-def _build(objects, cfg, cmd=None):
-    """One model per trial; with ``cmd`` ``[n, 4]`` the objects are sliced along each trial's grip."""
-    models = []
-    for k, polys in enumerate(objects):
-        m = world.build(polys, cfg, None if cmd is None else cmd[k][2])
-        m.geom_sameframe[:] = 0  # keep this trace-time flag equal across scenes; it only saves work
-        models.append(m)
-    return models
+def _build_one(job):
+    """The model of one trial, its objects' boxes cut along the grip angle ``theta``."""
+    polys, cfg, theta = job
+    m = world.build(polys, cfg, theta)
+    m.geom_sameframe[:] = 0  # keep this trace-time flag equal across scenes; it only saves work
+    return m
+
+
+def _build(objects, thetas, cfg, workers=1):
+    """One model per trial; ``workers > 1`` builds them in that many spawned processes (~80 ms a scene)."""
+    jobs = [(polys, cfg, float(t)) for polys, t in zip(objects, thetas)]
+    if workers > 1 and len(jobs) > 8:
+        import multiprocessing as mp
+
+        with mp.get_context("spawn").Pool(workers) as pool:  # no fork of a process whose JAX is up
+            return pool.map(_build_one, jobs, chunksize=16)
+    return [_build_one(j) for j in jobs]
+
+
+# --- the staged API: prepare -> run -> outcome ------------------------------------------------------
+
+class TrialSetup(NamedTuple):
+    """Everything a batch of trials needs before it is stepped (``prepare``).
+
+    objects: the ``n`` trials' checked polygons (cm).
+    commands: ``[n, 4]`` float64 ``(x, y, theta, width)`` as given.
+    attempted: ``[n]`` bool: the command is valid, finite and ``0 < width <= max_opening``. Only these
+      trials are simulated; the others are never attempted and never succeed.
+    index: ``[m]`` the attempted trials' positions in the batch.
+    models: ``m`` ``MjModel`` (one per attempted trial, its objects' boxes cut along its grip).
+    qpos: ``[m, nq]`` initial states (SI); ctrl: ``[m, n_steps, 6]`` servo targets (SI).
+    config: the ``TrialConfig``.
+    """
+    objects: list
+    commands: np.ndarray
+    attempted: np.ndarray
+    index: np.ndarray
+    models: list
+    qpos: np.ndarray
+    ctrl: np.ndarray
+    config: TrialConfig
+
+
+class RawTrials(NamedTuple):
+    """What stepping returns (``run``), leaves ``[m]`` over ``TrialSetup.index`` (an MJX program's
+    outputs may be padded beyond ``m``; ``outcome`` reads the first ``m``).
+
+    qpos: final state ``[m, nq]`` (SI). finite: the state stayed finite (native: and never reset).
+    overflow: (MJX) the contact budget was exceeded at some step. z_close: palm z (m) when the fingers
+    start closing.
+    """
+    qpos: np.ndarray
+    finite: np.ndarray
+    overflow: np.ndarray
+    z_close: np.ndarray
+
+
+def prepare(objects, commands, config: TrialConfig = TrialConfig(), workers: int = 1) -> TrialSetup:
+    """Check a batch of trials and build what stepping needs.
+
+    Args:
+      objects: sequence of length ``n >= 1``; entry ``k`` is a list of CCW simple polygons ``[m, 2]``
+        (retina units = cm on the table, at most ``config.max_objects``, not overlapping, on the
+        table's patch).
+      commands: ``[n, 4]`` rows ``(x, y, theta, width)`` (cm, radians) or a ``tectum.GraspCommand`` with
+        leaves ``[n]``: one command per trial.
+      config: ``TrialConfig``.
+      workers: processes that build the models (1: in this process).
+    Returns:
+      ``TrialSetup``; a declined command (``valid=False``), a non-finite one or one whose width is
+      outside ``(0, max_opening]`` is not attempted: no model, never simulated.
+    Raises:
+      ValueError: no trials, malformed, clockwise, self-intersecting, overlapping, off-table or
+        too small objects, a command count that is not the trial count.
+    """
+    cfg = config
+    objects = _check_objects(objects, cfg)
+    cmd, attempted = _commands(commands, len(objects), cfg)
+    index = np.flatnonzero(attempted)
+    models = _build([objects[i] for i in index], cmd[index, 2], cfg, workers)
+    nq = models[0].nq if models else 0
+    qpos = np.stack([_initial_qpos(m, cmd[i], cfg) for m, i in zip(models, index)]) if models else np.zeros((0, nq))
+    ctrl = (np.stack([_controls(cmd[i], cfg) for i in index]) if models
+            else np.zeros((0, cfg.n_steps, len(world.HAND_JOINTS))))
+    return TrialSetup(objects, cmd, attempted, index, models, qpos, ctrl, cfg)
+
+
+def run(setup: TrialSetup, engine: str = "mjx", threads: int = 2, devices=None, batch: int | None = None) -> RawTrials:
+    """Step every attempted trial of ``setup``.
+
+    Args:
+      engine: ``"mjx"`` (one compiled batch; ``mjx_program``) or ``"native"`` (C MuJoCo,
+        ``mujoco.rollout`` on ``threads`` threads).
+      devices: for MJX, shard the batch over these devices (default: one device, unsharded).
+      batch: for MJX, pad the stepped batch to at least this many trials, so that batches with
+        different numbers of declined commands share one compiled shape.
+    Returns:
+      ``RawTrials`` of numpy arrays ``[m]``.
+    """
+    if engine not in ("mjx", "native"):
+        raise ValueError(f"engine must be 'mjx' or 'native', got {engine!r}")
+    m = len(setup.index)
+    if m == 0:
+        return RawTrials(np.zeros((0, 0)), np.zeros(0, bool), np.zeros(0, bool), np.zeros(0))
+    if engine == "native":
+        return _run_native(setup.models, setup.qpos, setup.ctrl, setup.config, threads)
+    program, args = mjx_program(setup, devices, batch)
+    return RawTrials(*(np.asarray(o)[:m] for o in program(*args)))
+
+
+def outcome(setup: TrialSetup, raw: RawTrials) -> TrialResult:
+    """The ``TrialResult`` of every trial of ``setup`` from the attempted ones' ``raw`` outputs; a trial
+    not attempted has ``success=False``, ``lift=0``, ``stable=True`` and its first object's start pose."""
+    cfg, n, m = setup.config, len(setup.objects), len(setup.index)
+    raw = RawTrials(*(np.asarray(v)[:m] for v in raw))
+    out = _not_attempted(setup)
+    if m == 0:
+        return out
+    res = _outcome([setup.objects[i] for i in setup.index], setup.qpos, *raw, cfg)
+    merged = {}
+    for f in TrialResult._fields:
+        full = np.array(getattr(out, f))
+        full[setup.index] = getattr(res, f)
+        merged[f] = full
+    return TrialResult(**merged)
+
+
+def grasp_trials(objects, commands, config: TrialConfig = TrialConfig(), engine: str = "mjx", *,
+                 threads: int = 2, devices=None, workers: int = 1, batch: int | None = None) -> TrialResult:
+    """Run one grasp trial per (objects, command): ``outcome(setup, run(setup, engine))`` with
+    ``setup = prepare(objects, commands, config)``.
+
+    Args:
+      objects, commands, config, workers: as ``prepare``.
+      engine, threads, devices, batch: as ``run``.
+    Returns:
+      ``TrialResult`` of numpy arrays ``[n]``.
+    Raises:
+      ValueError: as ``prepare``; an unknown engine. Declined, non-finite or out-of-range commands do
+        not raise: those trials have ``attempted=False`` and never succeed.
+    """
+    if engine not in ("mjx", "native"):
+        raise ValueError(f"engine must be 'mjx' or 'native', got {engine!r}")
+    setup = prepare(objects, commands, config, workers)
+    return outcome(setup, run(setup, engine, threads=threads, devices=devices, batch=batch))
 
 
 # --- MJX ---------------------------------------------------------------------------------------------
@@ -343,7 +511,7 @@ def _mjx_program(cfg):
         pad = -n % cfg.map_batch  # whole chunks only: a remainder vmap would run beside the scan
         xs = jax.tree_util.tree_map(lambda a: jnp.concatenate([a, jnp.repeat(a[:1], pad, 0)]), (fields, qpos, ctrl))
         out = jax.lax.map(one, xs, batch_size=cfg.map_batch)
-        return jax.tree_util.tree_map(lambda a: a[:n], out)
+        return RawTrials(*jax.tree_util.tree_map(lambda a: a[:n], out))
     return jax.jit(run)
 
 
@@ -356,15 +524,43 @@ def _base_model(cfg):
     return mjx.put_model(m)
 
 
-def _run_mjx(models, qpos, ctrl, cfg):
-    """Padded on the host to whole ``map_batch`` chunks, so batches of 1 to 32 share one program."""
-    n = len(models)
-    idx = np.concatenate([np.arange(n), np.zeros(-n % cfg.map_batch, int)])
+@functools.lru_cache(maxsize=None)
+def _sharded_program(cfg, mesh):
+    spec = PartitionSpec("trials")
+    return jax.jit(jax.shard_map(_mjx_program(cfg), mesh=mesh, in_specs=(PartitionSpec(), PartitionSpec(), spec, spec, spec),
+                                 out_specs=spec, check_vma=False))
+
+
+def mjx_program(setup: TrialSetup, devices=None, batch: int | None = None):
+    """The compiled-on-demand MJX program of ``setup`` and its arguments: ``program(*args)`` steps every
+    attempted trial and returns ``RawTrials`` of arrays padded beyond ``len(setup.index)`` (``outcome``
+    reads the first ones). Public so that a benchmark can ``program.lower(*args).compile()`` and time
+    compilation apart from stepping; ``run`` is the everyday call.
+
+    The batch is padded on the host to whole ``map_batch`` chunks (batches of 1 to 32 share one program)
+    (at least ``batch`` trials, if given) and, over several ``devices``, to a multiple of their count; then each device runs the same
+    batched program on its slice (``shard_map`` over a 1-D mesh ``("trials",)``), so a trial's numbers
+    are the unsharded run's.
+    """
+    cfg, models = setup.config, setup.models
+    if not models:
+        raise ValueError("no attempted trials to step")
+    devices = [jax.devices()[0]] if devices is None else list(devices)
+    n, k = len(models), len(devices)
+    total = -(-max(n, batch or 0) // cfg.map_batch) * cfg.map_batch
+    total = -(-total // k) * k
+    idx = np.concatenate([np.arange(n), np.zeros(total - n, int)])
     base = _base_model(cfg)
-    fields = {k: jnp.asarray(np.stack([getattr(models[i], k) for i in idx]), jnp.float32) for k in _BATCHED}
     pairs = jnp.asarray(_hand_box_pairs(models[0], cfg))
-    out = _mjx_program(cfg)(base, pairs, fields, jnp.asarray(qpos[idx], jnp.float32), jnp.asarray(ctrl[idx], jnp.float32))
-    return tuple(np.asarray(o)[:n] for o in out)
+    batch = ({f: np.stack([getattr(models[i], f) for i in idx]) for f in _BATCHED}, setup.qpos[idx], setup.ctrl[idx])
+    if k == 1:
+        put = lambda a: jax.device_put(jnp.asarray(a, jnp.float32), devices[0])
+        return _mjx_program(cfg), (base, pairs) + jax.tree_util.tree_map(put, batch)
+    mesh = Mesh(np.array(devices), ("trials",))
+    sharded, replicated = NamedSharding(mesh, PartitionSpec("trials")), NamedSharding(mesh, PartitionSpec())
+    put = lambda a: jax.device_put(jnp.asarray(a, jnp.float32), sharded)
+    return (_sharded_program(cfg, mesh), (jax.device_put(base, replicated), jax.device_put(pairs, replicated))
+            + jax.tree_util.tree_map(put, batch))
 
 
 # --- native ------------------------------------------------------------------------------------------
@@ -390,42 +586,10 @@ def _run_native(models, qpos, ctrl, cfg, threads=2):
     final = traj[:, -1]
     finite = np.all(np.isfinite(traj.reshape(len(models), -1)), 1)
     no_reset = np.abs(final[:, 0] - cfg.n_steps * cfg.dt) < cfg.dt / 2  # state[0] is time
-    return final[:, 1:1 + nq], finite & no_reset, np.zeros(len(models), bool), traj[:, close_at - 1, 1 + 2]
+    return RawTrials(final[:, 1:1 + nq], finite & no_reset, np.zeros(len(models), bool), traj[:, close_at - 1, 1 + 2])
 
 
-# --- the public call ---------------------------------------------------------------------------------
-
-def grasp_trials(objects, commands, config: TrialConfig = TrialConfig(), engine: str = "mjx") -> TrialResult:
-    """Run one grasp trial per (objects, command).
-
-    Args:
-      objects: sequence of length ``n``; entry ``k`` is a list of CCW simple polygons ``[m, 2]`` (retina
-        units = cm on the table, at most ``config.max_objects``, not overlapping, on the table's patch).
-      commands: ``[n, 4]`` rows ``(x, y, theta, width)`` (cm, radians) or a ``tectum.GraspCommand`` with
-        leaves ``[n]``.
-      config: ``TrialConfig``.
-      engine: ``"mjx"`` (one compiled batch) or ``"native"`` (C MuJoCo, ``mujoco.rollout``).
-    Returns:
-      ``TrialResult`` of numpy arrays ``[n]``.
-    Raises:
-      ValueError: malformed, clockwise, self-intersecting, overlapping or off-table objects, wrong
-        command shape, unknown engine. Non-finite or out-of-range commands do not raise: those trials
-        have ``attempted=False`` and never succeed.
-    """
-    if engine not in ("mjx", "native"):
-        raise ValueError(f"engine must be 'mjx' or 'native', got {engine!r}")
-    objects = _check_objects(objects, config)
-    n = len(objects)
-    cmd, attempted = _commands(commands, n, config)
-    models = _build(objects, config, cmd)
-    qpos = np.stack([_initial_qpos(m, c, config) for m, c in zip(models, cmd)])
-    ctrl = np.stack([_controls(c, config) for c in cmd])
-    run = _run_mjx if engine == "mjx" else _run_native
-    q_final, finite, overflow, z_close = run(models, qpos, ctrl, config)
-    return _outcome(objects, qpos, q_final, finite, overflow, z_close, attempted, config)
-
-
-def _outcome(objects, q0, q1, finite, overflow, z_close, attempted, cfg):
+def _outcome(objects, q0, q1, finite, overflow, z_close, cfg):
     n_obj = np.array([len(o) for o in objects])
     slots = np.arange(cfg.max_objects)
     z_index = 6 + 7 * slots + 2
@@ -439,6 +603,19 @@ def _outcome(objects, q0, q1, finite, overflow, z_close, attempted, cfg):
     gap = (q1[:, 4] + q1[:, 5]) / world.CM
     stable = finite & ~overflow
     blocked = z_close / world.CM > cfg.tip_clearance + cfg.blocked_margin
-    success = attempted & stable & (np.nan_to_num(lift, nan=-1.0) >= cfg.success_lift) & (gap > cfg.min_gap)
-    return TrialResult(success=success, lift=lift, stable=stable, attempted=attempted, held=held,
+    success = stable & (np.nan_to_num(lift, nan=-1.0) >= cfg.success_lift) & (gap > cfg.min_gap)
+    return TrialResult(success=success, lift=lift, stable=stable, attempted=np.ones(len(held), bool), held=held,
                        object_pose=pose, gap=gap, blocked=blocked, overflow=overflow, finite=finite)
+
+
+def _not_attempted(setup):
+    """The result of trials that are not simulated: nothing moves, nothing succeeds."""
+    n = len(setup.objects)
+    pose = np.zeros((n, 7))
+    for k, polys in enumerate(setup.objects):
+        _, centroid, _ = world.prism_inertia(polys[0], setup.config.height, setup.config.density)
+        pose[k] = [centroid[0], centroid[1], setup.config.height / 2, 1.0, 0.0, 0.0, 0.0]
+    return TrialResult(success=np.zeros(n, bool), lift=np.zeros(n), stable=np.ones(n, bool),
+                       attempted=setup.attempted.copy(), held=np.zeros(n, int), object_pose=pose,
+                       gap=np.zeros(n), blocked=np.zeros(n, bool), overflow=np.zeros(n, bool),
+                       finite=np.ones(n, bool))

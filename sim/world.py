@@ -238,7 +238,8 @@ def _add_object(spec, i, polygon, cfg, grip=None):
 
 
 def _add_hand(spec, cfg):
-    l, fw, w, hf = cfg.finger_length * CM, cfg.finger_width * CM, cfg.max_opening * CM, cfg.finger_height * CM
+    hand = cfg.hand
+    l, fw, w, hf = hand.finger_length * CM, hand.finger_width * CM, hand.max_opening * CM, hand.finger_depth * CM
     palm = spec.worldbody.add_body(name="palm", gravcomp=1.0)
     for name, axis in zip(("x", "y", "z"), np.eye(3)):
         palm.add_joint(name=name, type=mujoco.mjtJoint.mjJNT_SLIDE, axis=axis, damping=cfg.palm_damping)

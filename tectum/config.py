@@ -2,27 +2,39 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import Any, Optional
 
 import jax
 import jax.numpy as jnp
+import numpy as np
+
+from tectum.hand import HAND, Hand
 
 __all__ = ["ReflexConfig"]
 
 
-@dataclasses.dataclass(frozen=True)
+_HAND_FIELDS = tuple(f.name for f in dataclasses.fields(Hand))
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class ReflexConfig:
     """Parameters of the grasp reflex; defaults are the paper's.
 
     Static fields fix array shapes (kernel sizes, map counts) and are part of the jit cache key; the
     traced fields are array leaves, so a sweep over them is a ``jax.vmap`` over configs.
 
+    Keyword arguments only. The hand is one field, ``hand`` (a ``tectum.hand.Hand``); its sizes read
+    as ``config.max_opening``, ``config.finger_length``, ``config.finger_width`` (read-only). Build a
+    config for another hand with ``ReflexConfig(hand=Hand(max_opening=7.0))`` or
+    ``config.replace(max_opening=7.0)`` (``replace`` routes the hand's field names into ``hand``);
+    ``ReflexConfig(max_opening=7.0)`` raises a ``TypeError`` that says so.
+
     Static:
-      max_opening: the hand's maximum finger opening ``w`` (paper Fig. 1: 5 units). It is the width of
-        the class a cells' excitatory region.
-      finger_length: ``l`` (5 units): the length of the class b cells and of the slot.
-      finger_width: ``fw`` (1 unit): the width of the class b cells' inhibitory row, and the palm's depth.
+      hand: the ``Hand`` (paper Fig. 1): ``max_opening`` is the width of the class a cells' excitatory
+        region, ``finger_length`` the length of the class b cells and of the slot, ``finger_width`` the
+        width of the class b cells' inhibitory row and the palm's depth.
       n_orient: cell orientations ``k * 2 pi / n_orient`` (paper: eight, every 45 degrees).
       n_openings: finger positions each class d (e) cell can report; the width command is their
         firing-weighted mean (openings ``max_opening * (j + 1) / n_openings``).
@@ -42,9 +54,7 @@ class ReflexConfig:
         CONVENTIONS.md's default for whatever retina it meets, ``(W, H / 2, pi)``.
     """
 
-    max_opening: float = dataclasses.field(default=5.0, metadata=dict(static=True))
-    finger_length: float = dataclasses.field(default=5.0, metadata=dict(static=True))
-    finger_width: float = dataclasses.field(default=1.0, metadata=dict(static=True))
+    hand: Hand = dataclasses.field(default=HAND, metadata=dict(static=True))
     n_orient: int = dataclasses.field(default=8, metadata=dict(static=True))
     n_openings: int = dataclasses.field(default=5, metadata=dict(static=True))
     region_size: int = dataclasses.field(default=5, metadata=dict(static=True))
@@ -59,8 +69,8 @@ class ReflexConfig:
     start_pose: Optional[Any] = None
 
     def __post_init__(self):
-        if not (self.max_opening > 0 and self.finger_length > 0 and self.finger_width > 0):
-            raise ValueError("hand dimensions must be positive")
+        if not isinstance(self.hand, Hand):
+            raise TypeError(f"ReflexConfig.hand is a tectum.hand.Hand, got {type(self.hand).__name__}")
         if self.n_orient < 1 or self.n_orient % 2:
             raise ValueError(f"n_orient must be a positive even number (fingers face each other), got {self.n_orient}")
         if self.n_openings < 1 or self.region_size < 1 or self.region_size % 2 == 0:
@@ -71,6 +81,21 @@ class ReflexConfig:
             sp = jnp.asarray(self.start_pose)
             if sp.shape[-1:] != (3,):
                 raise ValueError(f"start_pose is (x, y, theta), got shape {sp.shape}")
+
+    @property
+    def max_opening(self) -> float:
+        """``hand.max_opening``."""
+        return self.hand.max_opening
+
+    @property
+    def finger_length(self) -> float:
+        """``hand.finger_length``."""
+        return self.hand.finger_length
+
+    @property
+    def finger_width(self) -> float:
+        """``hand.finger_width``."""
+        return self.hand.finger_width
 
     @property
     def orientations(self):
@@ -85,7 +110,25 @@ class ReflexConfig:
         return jnp.asarray(self.start_pose, jnp.float32)
 
     def replace(self, **changes) -> "ReflexConfig":
+        """A copy with ``changes``; the hand's field names (``max_opening=...``) change ``hand``."""
+        moved = {k: changes.pop(k) for k in _HAND_FIELDS if k in changes}
+        if moved:
+            changes["hand"] = changes.get("hand", self.hand).replace(**moved)
         return dataclasses.replace(self, **changes)
+
+
+def _refuse_hand_fields(init):
+    @functools.wraps(init)
+    def __init__(self, *args, **kwargs):
+        moved = [k for k in _HAND_FIELDS if k in kwargs]
+        if moved:
+            raise TypeError(f"ReflexConfig({moved[0]}=...): the hand is one field now; write "
+                            f"ReflexConfig(hand=Hand({moved[0]}=...)) or config.replace({moved[0]}=...)")
+        init(self, *args, **kwargs)
+    return __init__
+
+
+ReflexConfig.__init__ = _refuse_hand_fields(ReflexConfig.__init__)
 
 
 jax.tree_util.register_dataclass(

@@ -27,17 +27,17 @@ A left finger at ``theta_k`` is a class b cell at ``theta_k``; a right finger is
 Firing is the excitatory overlap, normalised to [0, 1] by the excitatory area, under shunting
 (divisive-exponential) inhibition:
   a = E_a / (w l) exp(-g I_a),   b = E_b / (w l / 2) exp(-g I_b),   g = ``config.inhibition``.
-The kernels are rasterised by area once per hand and cached. ``dense_tongue_and_bound`` applies all
+The kernels are rasterised by area once per ``Hand`` and cached. ``dense_tongue_and_bound`` applies all
 ``4 n_orient`` of them as one stacked dense convolution: the plain reference, the oracle of the tests.
-``tongue_and_bound`` computes the same maps as sparse shift-and-add programs: kernels that coincide
+``tongue_and_bound`` computes the same maps as sparse shift-and-add programs (``field_sums``): kernels that coincide
 (the slot and the finger row of opposite orientations are the same field) are applied once, and each
 is a sum over its nonzero taps only (a 45 degree field touches about 40 of its 121 squares, an axis one
 5 to 25), each tap a shifted slice of the zero-padded retina. Taps of area below ``TAP_TOL`` are
 dropped (at most ``121 * TAP_TOL`` of area per field, far below float32 resolution of the sums). The
 code works on any trailing lane axes ``[H, W, *lanes]``: the reflex puts its batch there, so every tap
-is a contiguous vector operation; the orientations are unrolled into separate arrays, fused by XLA
-and stacked once behind an ``optimization_barrier`` (a concatenate fused with its producers is many
-times slower on the CPU, and so is a pad fused into its slices: the padded sheet is materialised).
+is a contiguous vector operation. The reflex's own lane form (``tectum._lanes.orient_maps``) keeps the
+orientations as separate arrays, never stacked (a concatenate fused with its producers is many times
+slower on the CPU, and so is a pad fused into its slices: the padded sheet is materialised).
 """
 from __future__ import annotations
 
@@ -48,23 +48,30 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from tectum._numerics import padded, shifted_sum
 from tectum.config import ReflexConfig
-from tectum.hand import field_kernel
+from tectum.hand import Hand, field_kernel
 
-__all__ = ["kernels", "tongue_and_bound", "orient_maps", "dense_tongue_and_bound", "kernel_radius", "TAP_TOL"]
+__all__ = ["kernels", "kernel_radius", "tap_program", "field_sums", "fire", "tongue_and_bound",
+           "dense_tongue_and_bound", "TAP_TOL"]
 
 TAP_TOL = 1e-7  # area below which a kernel tap is dropped from the fast path
 
 
 def kernel_radius(config: ReflexConfig) -> int:
     """Half-size (in squares) of the detector kernels: the farthest field corner must fit."""
-    w, l, fw = config.max_opening, config.finger_length, config.finger_width
+    return _radius(config.hand)
+
+
+def _radius(hand: Hand) -> int:
+    w, l, fw = hand.max_opening, hand.finger_length, hand.finger_width
     far = math.hypot(l / 2 + fw, w / 2 + fw)
     return max(1, math.ceil(far - 0.5 - 1e-9))
 
 
 @functools.lru_cache(maxsize=None)
-def _kernels(n_orient: int, w: float, l: float, fw: float, radius: int) -> np.ndarray:
+def _kernels(hand: Hand, n_orient: int) -> np.ndarray:
+    w, l, fw = hand.max_opening, hand.finger_length, hand.finger_width
     h = w / 2
     slot = (0.0, l, -h, h)
     flanks = [(0.0, l, h, h + fw), (0.0, l, -h - fw, -h), (-fw, 0.0, -h - fw, h + fw)]
@@ -73,7 +80,7 @@ def _kernels(n_orient: int, w: float, l: float, fw: float, radius: int) -> np.nd
     out = []
     for k in range(n_orient):
         th = 2 * math.pi * k / n_orient
-        f = functools.partial(field_kernel, th, radius=radius, anchor_s=l / 2)
+        f = functools.partial(field_kernel, th, radius=_radius(hand), anchor_s=l / 2)
         out.append(np.stack([
             f(slot),
             sum(f(r) for r in flanks),
@@ -87,11 +94,10 @@ def kernels(config: ReflexConfig) -> np.ndarray:
     """Area-weighted kernels ``[n_orient, 4, S, S]``: a excitatory, a inhibitory, b excitatory,
     b inhibitory (``S = 2 * kernel_radius + 1``); entry ``[k, f, r + di, r + dj]`` weighs retina
     square ``(i + di, j + dj)`` for the cell at ``(i, j)`` (a cross-correlation)."""
-    return _kernels(config.n_orient, float(config.max_opening), float(config.finger_length),
-                    float(config.finger_width), kernel_radius(config))
+    return _kernels(config.hand, config.n_orient)
 
 
-def correlate(retina: jnp.ndarray, k: np.ndarray) -> jnp.ndarray:
+def correlate(retina: jax.Array, k: np.ndarray) -> jax.Array:
     """Cross-correlate ``retina [H, W]`` with kernels ``[n, S, S]`` (zero outside): ``[n, H, W]``."""
     r = k.shape[-1] // 2
     out = jax.lax.conv_general_dilated(
@@ -100,7 +106,7 @@ def correlate(retina: jnp.ndarray, k: np.ndarray) -> jnp.ndarray:
     return out[0]
 
 
-def dense_tongue_and_bound(retina: jnp.ndarray, config: ReflexConfig) -> tuple[jnp.ndarray, jnp.ndarray]:
+def dense_tongue_and_bound(retina: jax.Array, config: ReflexConfig) -> tuple[jax.Array, jax.Array]:
     """Class a and class b maps for one retina by one dense stacked convolution: the reference.
 
     Args:
@@ -111,10 +117,12 @@ def dense_tongue_and_bound(retina: jnp.ndarray, config: ReflexConfig) -> tuple[j
     k = kernels(config)
     n, f, s, _ = k.shape
     maps = correlate(retina, k.reshape(n * f, s, s)).reshape(n, f, *retina.shape)
-    return _fire(maps[:, 0], maps[:, 1], maps[:, 2], maps[:, 3], config)
+    return fire(maps[:, 0], maps[:, 1], maps[:, 2], maps[:, 3], config)
 
 
-def _fire(ea, ia, eb, ib, config):
+def fire(ea, ia, eb, ib, config: ReflexConfig):
+    """Class a and b firing from their fields' overlaps (excitatory ``ea``, ``eb``; inhibitory ``ia``,
+    ``ib``; any shape): ``a = ea / (w l) exp(-g ia)``, ``b = eb / (w l / 2) exp(-g ib)``."""
     g = config.inhibition
     w, l = config.max_opening, config.finger_length
     a = ea / (w * l) * jnp.exp(-g * ia)
@@ -123,11 +131,8 @@ def _fire(ea, ia, eb, ib, config):
 
 
 @functools.lru_cache(maxsize=None)
-def _tap_program(n_orient: int, w: float, l: float, fw: float, radius: int):
-    """Unique kernels as sparse taps: ``(taps, index)`` where ``taps[u]`` is a tuple of
-    ``(di, dj, weight)`` (offsets into the retina padded by ``radius``) and ``index[k][f]`` names the
-    unique kernel of field ``f`` of orientation ``k``."""
-    k = _kernels(n_orient, w, l, fw, radius)
+def _tap_program(hand: Hand, n_orient: int):
+    k = _kernels(hand, n_orient)
     uniq, index = [], []
     for kk in range(n_orient):
         row = []
@@ -145,39 +150,30 @@ def _tap_program(n_orient: int, w: float, l: float, fw: float, radius: int):
     return taps, tuple(index)
 
 
-def shifted_sum(xp: jnp.ndarray, taps, shape) -> jnp.ndarray:
-    """``sum_t w_t xp[di_t : di_t + H, dj_t : dj_t + W]`` over ``taps = ((di, dj, w), ...)``: a sparse
-    cross-correlation of a padded sheet ``xp [H + 2r, W + 2r, *lanes]``, returns ``[H, W, *lanes]``."""
-    h, w = shape
-    out = None
-    for di, dj, wt in taps:
-        term = xp[di:di + h, dj:dj + w] * wt
-        out = term if out is None else out + term
-    return out if out is not None else jnp.zeros((h, w) + xp.shape[2:], xp.dtype)
+def tap_program(config: ReflexConfig):
+    """The unique kernels as sparse taps: ``(taps, index)`` where ``taps[u]`` is a tuple of
+    ``(di, dj, weight)`` (offsets into the retina padded by ``kernel_radius``) and ``index[k][f]``
+    names the unique kernel of field ``f`` (a exc., a inh., b exc., b inh.) of orientation ``k``."""
+    return _tap_program(config.hand, config.n_orient)
 
 
-def orient_maps(retina: jnp.ndarray, config: ReflexConfig):
-    """``tongue_and_bound`` as two tuples of ``n_orient`` maps ``[H, W, *lanes]`` (the reflex's
-    internal form: XLA's CPU loops run several times faster on these than on one stacked array)."""
-    radius = kernel_radius(config)
-    taps, index = _tap_program(config.n_orient, float(config.max_opening), float(config.finger_length),
-                               float(config.finger_width), radius)
-    h, w = retina.shape[:2]
-    pad = [(radius, radius), (radius, radius)] + [(0, 0)] * (retina.ndim - 2)
-    xp = jax.lax.optimization_barrier(jnp.pad(retina, pad))  # a pad fused into 500 slices is slow
-    maps = [shifted_sum(xp, t, (h, w)) for t in taps]
-    a, b = zip(*(_fire(*(maps[u] for u in row), config) for row in index))
-    return jax.lax.optimization_barrier((tuple(a), tuple(b)))
+def field_sums(retina: jax.Array, config: ReflexConfig):
+    """Every unique field's overlap with ``retina [H, W, *lanes]`` by its sparse taps: ``(sums, index)``,
+    ``sums[u]`` of shape ``[H, W, *lanes]`` and ``index`` as ``tap_program``'s."""
+    taps, index = tap_program(config)
+    xp = padded(retina, kernel_radius(config))
+    return [shifted_sum(xp, t, retina.shape[:2]) for t in taps], index
 
 
-def tongue_and_bound(retina: jnp.ndarray, config: ReflexConfig) -> tuple[jnp.ndarray, jnp.ndarray]:
-    """Class a and class b maps (fast path; equal to ``dense_tongue_and_bound``).
+def tongue_and_bound(retina: jax.Array, config: ReflexConfig) -> tuple[jax.Array, jax.Array]:
+    """Class a and class b maps by sparse taps (equal to ``dense_tongue_and_bound``).
 
     Args:
       retina: ``[H, W, *lanes]`` float32 darkness proportions in [0, 1]; trailing lane axes are
-        independent retinas (the reflex's batch).
+        independent retinas.
     Returns:
       ``(a, b)``, each ``[n_orient, H, W, *lanes]`` firing rates in [0, 1].
     """
-    a, b = orient_maps(retina, config)
-    return jnp.stack(a), jnp.stack(b)
+    sums, index = field_sums(retina, config)
+    fields = jnp.stack([jnp.stack([sums[u] for u in row]) for row in index])  # [K, 4, H, W, *lanes]
+    return fire(fields[:, 0], fields[:, 1], fields[:, 2], fields[:, 3], config)

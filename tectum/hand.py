@@ -1,5 +1,6 @@
-"""The two-finger hand (paper Fig. 1): its parts in the hand's frame, the detectors' kernels built
-from them, and the footprint test that says whether a command is geometrically sound.
+"""The two-finger hand (paper Fig. 1): its one definition (``Hand``), its parts in the hand's frame,
+the receptive-field kernels built from them, and the footprint test that says whether a command is
+geometrically sound.
 
 Hand frame (CONVENTIONS.md): ``s`` along ``theta`` (palm toward fingertips), ``t`` along the left
 normal ``(-sin theta, cos theta)``, origin at the palm centre. For an opening ``width``:
@@ -14,6 +15,7 @@ area of the square it covers, so the diagonal cells are as faithful as the axis-
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from typing import NamedTuple
@@ -24,7 +26,7 @@ import numpy as np
 
 from tectum.raster import rasterise
 
-__all__ = ["clear", "parts", "rect_polygon", "field_kernel", "footprint", "sound", "Footprint",
+__all__ = ["Hand", "HAND", "as_hand", "clear", "parts", "rect_polygon", "field_kernel", "footprint", "sound", "Footprint",
            "FINGER_TOL", "PALM_TOL", "SLOT_MIN", "INNER_MIN"]
 
 # Soundness tolerances, in retina squares of dark area. "Nearly empty": a finger or the palm may
@@ -34,6 +36,51 @@ FINGER_TOL = 0.25
 PALM_TOL = 0.25
 SLOT_MIN = 1.0
 INNER_MIN = 0.5
+
+
+@dataclasses.dataclass(frozen=True)
+class Hand:
+    """The two-finger hand, defined once: the reflex (``ReflexConfig.hand``), the footprint test, the
+    serial reflex and the simulated hand (``TrialConfig.hand``, ``sim.world``) all read it from here.
+
+    Hashable and immutable: it is a static field of ``ReflexConfig`` (part of the jit cache key) and
+    keys the kernel caches whole, never as loose floats. Lengths in retina units (1 unit = 1 cm).
+
+    max_opening: ``w``, the widest gap between the fingers' inner faces (paper Fig. 1: 5 units); the
+      width of the class a cells' excitatory region.
+    finger_length: ``l`` (5): the length of the fingers, the slot and the class b cells.
+    finger_width: ``fw`` (1): the fingers' thickness, the class b cells' inhibitory row, the palm's depth.
+    finger_depth: how far below the palm the fingertips reach (4 cm, the simulated fingers' height):
+      the vertical geometry a height retina needs (issue 12); the darkness reflex does not read it.
+    """
+
+    max_opening: float = 5.0
+    finger_length: float = 5.0
+    finger_width: float = 1.0
+    finger_depth: float = 4.0
+
+    def __post_init__(self):
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+                raise TypeError(f"Hand.{f.name} is a number (retina units), got {v!r}")
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"Hand.{f.name} must be positive and finite, got {v!r}")
+            object.__setattr__(self, f.name, float(v))  # Hand(5) and Hand(5.0): one cache key
+
+    def replace(self, **changes) -> "Hand":
+        return dataclasses.replace(self, **changes)
+
+
+HAND = Hand()  # the paper's hand
+
+
+def as_hand(hand) -> Hand:
+    """``hand`` itself, or the ``.hand`` of a config that carries one (``ReflexConfig``, ``TrialConfig``)."""
+    hand = getattr(hand, "hand", hand)
+    if not isinstance(hand, Hand):
+        raise TypeError(f"expected a tectum.hand.Hand (or a config with a .hand), got {type(hand).__name__}")
+    return hand
 
 
 def parts(width: float, length: float, fw: float) -> dict[str, tuple[float, float, float, float]]:
@@ -89,19 +136,20 @@ class Footprint(NamedTuple):
 _SUB = 8  # quadrature points per unit length
 
 
-def footprint(retina, command, max_opening: float = 5.0, finger_length: float = 5.0,
-              finger_width: float = 1.0) -> Footprint:
+def footprint(retina: jax.Array, command, hand: Hand = HAND) -> Footprint:
     """Dark area under the slot, its inner half, both fingers and the palm for one command.
 
     Args:
       retina: ``[H, W]`` darkness proportions.
       command: anything with ``x, y, theta, width`` scalars (a ``GraspCommand``) in retina units.
+      hand: the ``Hand`` (or a config carrying one).
     Returns:
       ``Footprint`` of scalars, in retina squares. Quadrature: ``_SUB`` points per unit along each
       side of every part (exact up to the parts' edges, error below 1/_SUB of the perimeter).
     """
+    hand = as_hand(hand)
     h_, w_ = retina.shape
-    l, fw = finger_length, finger_width
+    max_opening, l, fw = hand.max_opening, hand.finger_length, hand.finger_width
     width = jnp.clip(command.width, 0.0, max_opening)
     half = width / 2.0
     c, s = jnp.cos(command.theta), jnp.sin(command.theta)
@@ -132,14 +180,13 @@ def footprint(retina, command, max_opening: float = 5.0, finger_length: float = 
     )
 
 
-def clear(retina, command, config) -> jnp.ndarray:
+def clear(retina: jax.Array, command, config) -> jax.Array:
     """The reflex's own veto: the hand of ``command`` would be sound on ``retina`` (``sound`` with
     the hand of ``config``, a ``ReflexConfig``)."""
-    return sound(retina, command, config.max_opening, config.finger_length, config.finger_width)
+    return sound(retina, command, config.hand)
 
 
-def sound(retina, command, max_opening: float = 5.0, finger_length: float = 5.0,
-          finger_width: float = 1.0):
+def sound(retina: jax.Array, command, hand: Hand = HAND) -> jax.Array:
     """Whether a command is geometrically sound (CONVENTIONS.md): both fingers and the palm on
     (nearly) empty retina, the slot holding a real part of an object that reaches its inner half,
     ``0 < width <= max_opening`` and every number finite. Works under ``jit`` and ``vmap``.
@@ -147,10 +194,13 @@ def sound(retina, command, max_opening: float = 5.0, finger_length: float = 5.0,
     Args:
       retina: ``[H, W]``.
       command: ``x, y, theta, width`` scalars.
+      hand: the ``Hand`` (or a config carrying one).
     Returns:
       bool scalar.
     """
-    f = footprint(retina, command, max_opening, finger_length, finger_width)
+    hand = as_hand(hand)
+    max_opening = hand.max_opening
+    f = footprint(retina, command, hand)
     finite = jnp.isfinite(command.x) & jnp.isfinite(command.y) & jnp.isfinite(command.theta) & jnp.isfinite(command.width)
     ok_width = (command.width > 0) & (command.width <= max_opening + 1e-4)
     return (finite & ok_width & (f.left <= FINGER_TOL) & (f.right <= FINGER_TOL) & (f.palm <= PALM_TOL)

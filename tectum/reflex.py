@@ -1,28 +1,35 @@
 """The reflex, composed: retina -> detectors (a, b) -> concurrence (d, e, c) -> selection -> motor.
 
-Every stage is a pure function of one retina ``[H, W]``; ``sheets`` lifts them over any leading batch
-dimensions with one ``vmap``. ``reflex``, the hot path, instead moves the batch to a trailing lane axis
-``[H, W, N]`` (every stage accepts trailing lanes), so that each shifted-slice tap of the detectors, the
-read-outs and the pooling is one contiguous vector operation, and it skips the d and e maps that only
-plots need (``tectum.concurrence.finger_room``). Both are jit-compiled (the config's static fields are
-part of the cache key, its traced fields are arguments).
+Every stage is a pure function of one retina ``[H, W]``; ``stages`` is the one sequence of them (with a
+``jax.named_scope`` per stage, so a profile reads like the paper's Fig. 2), run in either of two
+layouts (``Stages``):
+
+* ``SHEETS``: the stage modules' readable forms on stacked maps ``[K, H, W]``, keeping every map;
+  ``sheets`` lifts it over any leading batch dimensions with one ``vmap``.
+* ``LANES``: the fast lane forms of ``tectum._lanes`` (internal), the batch on a trailing lane axis
+  ``[H, W, N]``, only the command kept. ``reflex`` runs it through ``batched_reflex``, the jitted batch
+  program (``tectum.shard`` calls it on each device's shard).
+
+Both are jit-compiled (the config's static fields, the ``Hand`` among them, are part of the cache key;
+its traced fields are arguments). Measurements: docs/measurements.md.
 """
 from __future__ import annotations
 
-import functools
-from typing import NamedTuple
+from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from tectum.concurrence import concurrence, orient_finger_room
+from tectum import _lanes
+from tectum.concurrence import concurrence, finger_room
 from tectum.config import ReflexConfig
-from tectum.detectors import orient_maps, tongue_and_bound
-from tectum.motor import GraspCommand, command_from_openings, motor_command
-from tectum.select import orient_select, select
+from tectum.detectors import tongue_and_bound
+from tectum.motor import GraspCommand, motor_command
+from tectum.select import select
 
-__all__ = ["Sheets", "reflex", "sheets", "validate"]
+__all__ = ["Sheets", "Stages", "SHEETS", "LANES", "stages", "reflex", "sheets", "batched_reflex",
+           "check_retina", "validate", "LANE_CHUNK"]
 
 
 class Sheets(NamedTuple):
@@ -36,38 +43,73 @@ class Sheets(NamedTuple):
     membership: ``[K, H, W]`` each cell's share of the chosen region.
     command: the ``GraspCommand``.
     """
-    a: jnp.ndarray
-    b: jnp.ndarray
-    d: jnp.ndarray
-    e: jnp.ndarray
-    c: jnp.ndarray
-    regions: jnp.ndarray
-    winner: jnp.ndarray
-    membership: jnp.ndarray
+    a: jax.Array
+    b: jax.Array
+    d: jax.Array
+    e: jax.Array
+    c: jax.Array
+    regions: jax.Array
+    winner: jax.Array
+    membership: jax.Array
     command: GraspCommand
 
 
-def _sheets_one(retina: jnp.ndarray, config: ReflexConfig) -> Sheets:
-    finite = jnp.all(jnp.isfinite(retina))
+class Stages(NamedTuple):
+    """One layout of the reflex's four stages, each ``f(..., config)``:
+
+    detectors: ``retina -> (a, b)``; concurrence: ``(a, b) -> (c, left, right)`` (the fingers'
+    evidence: d and e, or each cell's mean openings); select: ``c -> (regions, winner, membership,
+    strength)``; motor: ``(retina, c, left, right, membership, strength) -> GraspCommand``.
+    """
+    detectors: Callable
+    concurrence: Callable
+    select: Callable
+    motor: Callable
+
+
+def _c_first(a, b, config):
+    d, e, c = concurrence(a, b, config)
+    return c, d, e
+
+
+SHEETS = Stages(tongue_and_bound, _c_first, select, motor_command)
+LANES = Stages(_lanes.orient_maps, _lanes.orient_finger_room, _lanes.orient_select, _lanes.command_from_openings)
+
+
+def stages(retina: jax.Array, config: ReflexConfig, layout: Stages = SHEETS):
+    """The reflex's stage sequence, once for both layouts.
+
+    Args:
+      retina: ``[H, W, *lanes]`` (``SHEETS``: one retina ``[H, W]``; ``LANES``: ``[H, W, L]``).
+      layout: ``SHEETS`` or ``LANES``.
+    Returns:
+      ``(maps, command)``: ``maps = (a, b, c, left, right, regions, winner, membership)`` in the
+      layout's form, and the ``GraspCommand`` (leaves ``[*lanes]``), valid only where the retina was
+      finite, the motor stage's footprint check passed and the chosen region fired above
+      ``config.min_strength``.
+    """
+    finite = jnp.all(jnp.isfinite(retina), axis=(0, 1))
     clean = jnp.where(finite, retina, 0.0)
     with jax.named_scope("detectors"):
-        a, b = tongue_and_bound(clean, config)
+        a, b = layout.detectors(clean, config)
     with jax.named_scope("concurrence"):
-        d, e, c = concurrence(a, b, config)
+        c, left, right = layout.concurrence(a, b, config)
     with jax.named_scope("select"):
-        regions, winner, membership, strength = select(c, config)
+        regions, winner, membership, strength = layout.select(c, config)
     with jax.named_scope("motor_command"):
-        cmd = motor_command(clean, c, d, e, membership, strength, config)
-    return Sheets(a, b, d, e, c, regions, winner, membership, _vouched(cmd, finite, strength, config))
+        cmd = layout.motor(clean, c, left, right, membership, strength, config)
+    cmd = cmd._replace(valid=finite & cmd.valid & (strength > config.min_strength))
+    return (a, b, c, left, right, regions, winner, membership), cmd
 
 
-def _vouched(cmd, finite, strength, config) -> GraspCommand:
-    """``cmd`` valid only where the retina was finite, the motor stage's footprint check passed and
-    the chosen region fired above ``config.min_strength``."""
-    return cmd._replace(valid=finite & cmd.valid & (strength > config.min_strength))
+def _sheets_one(retina: jax.Array, config: ReflexConfig) -> Sheets:
+    (a, b, c, d, e, regions, winner, membership), cmd = stages(retina, config, SHEETS)
+    return Sheets(a, b, d, e, c, regions, winner, membership, cmd)
 
 
-def _check(retina) -> jnp.ndarray:
+def check_retina(retina) -> jax.Array:
+    """``retina`` as a float32 array ``(..., H, W)``, or ``ValueError`` / ``TypeError`` for a wrong rank
+    or dtype (at trace time; values are judged inside the reflex, see ``reflex``)."""
     if not hasattr(retina, "shape") or not hasattr(retina, "dtype"):
         retina = jnp.asarray(retina)
     if retina.ndim < 2:
@@ -87,31 +129,21 @@ def _lift(fn, retina, config):
     return jax.tree_util.tree_map(lambda v: v.reshape(batch + v.shape[1:]), out)
 
 
-def _command_lanes(retina: jnp.ndarray, config: ReflexConfig) -> GraspCommand:
-    """The reflex on ``retina [H, W, L]`` (L independent retinas on the lane axis): commands ``[L]``.
-    Maps travel between stages as tuples of per-orientation ``[H, W, L]`` arrays."""
-    finite = jnp.all(jnp.isfinite(retina), axis=(0, 1))
-    clean = jnp.where(finite, retina, 0.0)
-    with jax.named_scope("detectors"):
-        a, b = orient_maps(clean, config)
-    with jax.named_scope("concurrence"):
-        c, o_left, o_right = orient_finger_room(a, b, config)
-    with jax.named_scope("select"):
-        _, _, membership, strength = orient_select(c, config)
-    with jax.named_scope("motor_command"):
-        cmd = command_from_openings(clean, c, o_left, o_right, membership, strength, config)
-    return _vouched(cmd, finite, strength, config)
+def _command_lanes(retina: jax.Array, config: ReflexConfig) -> GraspCommand:
+    return stages(retina, config, LANES)[1]
 
 
 LANE_CHUNK = {"cpu": 32}  # retinas per pass of the lane program, by backend (others: the whole batch)
 
 
 @jax.jit
-def _reflex(retina, config):
-    """Batches above ``LANE_CHUNK`` run chunk by chunk (``lax.map``, one compiled chunk program):
-    a chunk's maps stay in cache, where a whole batch's [H, W, N] maps are streamed from memory by
-    every stage (on this 2-core CPU, throughput at batch 1024 was half that at batch 32-64). A GPU
-    wants the whole batch at once, so there is no chunking off the CPU."""
+def batched_reflex(retina: jax.Array, config: ReflexConfig) -> GraspCommand:
+    """The jitted batch program behind ``reflex``: ``retina [..., H, W]`` float32 (``check_retina``)
+    to commands ``[...]``, through the ``LANES`` layout.
+
+    Batches above ``LANE_CHUNK`` run chunk by chunk (``lax.map``, one compiled chunk program): a
+    chunk's maps stay in cache, where a whole batch's [H, W, N] maps are streamed from memory by every
+    stage (docs/measurements.md). A GPU wants the whole batch at once: no chunking off the CPU."""
     chunk = LANE_CHUNK.get(jax.default_backend())
     batch = retina.shape[:-2]
     flat = retina.reshape((-1,) + retina.shape[-2:])
@@ -146,12 +178,12 @@ def reflex(retina, config: ReflexConfig = ReflexConfig()) -> GraspCommand:
     Raises:
       ValueError, TypeError: at trace time, for a retina of the wrong rank or dtype.
     """
-    return _reflex(_check(retina), config)
+    return batched_reflex(check_retina(retina), config)
 
 
 def sheets(retina, config: ReflexConfig = ReflexConfig()) -> Sheets:
     """Every intermediate map of the reflex, for plots and analysis (see ``Sheets``)."""
-    return _sheets(_check(retina), config)
+    return _sheets(check_retina(retina), config)
 
 
 def validate(retina) -> np.ndarray:

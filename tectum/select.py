@@ -20,25 +20,26 @@ the hand on it. ``region_orients = n_orient`` gives the paper's purely spatial r
 
 Dynamics: a tempered softmax over the regions' pooled firing ``P``,
   pi = softmax(P / (temperature * max P)),
-which sums to one and tends to the hard argmax as the temperature goes to zero. A cell's membership of
+which sums to one and tends to the hard argmax as the temperature goes to zero; at ``temperature = 0``
+it is that limit, the hard winner-take-all (equal shares among tied maxima). A cell's membership of
 the chosen region is the pi-weighted count of regions holding it (the pooling's adjoint, the same box).
 
 Every function takes maps with trailing lane axes ``[K, H, W, *lanes]`` (independent retinas); the
-box sum is two separable passes of shifted slices.
+box sum is two separable passes of shifted slices (``tectum._numerics.box_sum``). The reflex's lane
+form is ``tectum._lanes.orient_select``.
 """
 from __future__ import annotations
-
-import functools
 
 import jax
 import jax.numpy as jnp
 
+from tectum._numerics import EPS, box_sum
 from tectum.config import ReflexConfig
 
-__all__ = ["awkwardness", "pool", "select", "orient_pool", "orient_select"]
+__all__ = ["awkwardness", "pool", "winner_take_all", "select"]
 
 
-def awkwardness(shape, config: ReflexConfig) -> jnp.ndarray:
+def awkwardness(shape, config: ReflexConfig) -> jax.Array:
     """Multiplicative bias ``[n_orient, H, W]`` in (0, 1] on class c firing."""
     h, w = shape
     n, l = config.n_orient, config.finger_length
@@ -53,56 +54,33 @@ def awkwardness(shape, config: ReflexConfig) -> jnp.ndarray:
     return jnp.exp(-config.bias_turn * turn[:, None, None] - config.bias_reach * reach)
 
 
-def _box(x, size):
-    """Sum over a centred ``size x size`` window (odd ``size``) of ``x [H, W, *lanes]``, zero beyond
-    the edge: two separable passes of shifted slices."""
-    r = size // 2
-    h, w = x.shape[:2]
-    xp = jax.lax.optimization_barrier(jnp.pad(x, [(r, r), (r, r)] + [(0, 0)] * (x.ndim - 2)))
-    rows = sum(xp[s:s + h] for s in range(size))
-    return sum(rows[:, s:s + w] for s in range(size))
-
-
-def orient_pool(x, config: ReflexConfig):
-    """``pool`` on a tuple of ``n_orient`` maps ``[H, W, *lanes]``."""
-    n = len(x)
-    ro, rs = config.region_orients, config.region_size
-    if ro == n:
-        total = sum(x)
-        ko = [total] * n
-    else:
-        half = ro // 2
-        ko = [sum(x[(k + s) % n] for s in range(-half, half + 1)) for k in range(n)]
-    return jax.lax.optimization_barrier(tuple(_box(v, rs) for v in ko))
-
-
-def pool(x: jnp.ndarray, config: ReflexConfig) -> jnp.ndarray:
+def pool(x: jax.Array, config: ReflexConfig) -> jax.Array:
     """Sum of ``x [n_orient, H, W, *lanes]`` over each cell's region (zero beyond the retina,
     orientation wrapping around the circle): ``[n_orient, H, W, *lanes]``."""
-    return jnp.stack(orient_pool(list(x), config))
+    n = x.shape[0]
+    if config.region_orients == n:
+        across = jnp.broadcast_to(jnp.sum(x, 0), x.shape)
+    else:
+        half = config.region_orients // 2
+        across = sum(jnp.roll(x, -s, 0) for s in range(-half, half + 1))  # [k] sums x[k - half .. k + half]
+    return jnp.stack([box_sum(v, config.region_size) for v in across])
 
 
-def orient_select(c, config: ReflexConfig):
-    """``select`` on a tuple of ``n_orient`` maps ``[H, W, *lanes]``; maps come back as tuples."""
+def winner_take_all(regions: jax.Array, top: jax.Array, temperature) -> list:
+    """The tempered softmax over a sequence of region maps ``[H, W, *lanes]`` whose maximum over
+    everything is ``top [*lanes]``: ``exp(P / s) / sum exp(P / s)`` with ``s = temperature * top``; at
+    ``temperature = 0`` the hard choice, equal shares among the maps' cells equal to ``top``. Returns
+    the maps' shares (summing to one over all of them)."""
     sheet = (0, 1)
-    awk = awkwardness(c[0].shape[:2], config)
-    lanes = (1,) * (c[0].ndim - 2)
-    biased = jax.lax.optimization_barrier(tuple(ck * awk[k].reshape(awk.shape[1:] + lanes) for k, ck in enumerate(c)))
-    regions = orient_pool(biased, config)
-    top = jnp.max(functools.reduce(jnp.maximum, regions), axis=sheet)  # over orientations first
-    scale = config.temperature * top + 1e-12
-    # jax.nn.softmax over all cells of all orientations, written out across the tuple.
-    z = [r / scale for r in regions]
-    zmax = jax.lax.stop_gradient(top / scale)  # = max(z): rounding a division by scale > 0 is monotone
-    ex = [jnp.exp(v - zmax) for v in z]
+    soft = temperature > 0
+    scale = jnp.where(soft, temperature, 1.0) * top + EPS
+    zmax = jax.lax.stop_gradient(top / scale)  # = max(P / s): a division by s > 0 rounds monotonically
+    ex = [jnp.where(soft, jnp.exp(r / scale - zmax), (r == top).astype(r.dtype)) for r in regions]
     total = sum(jnp.sum(v, axis=sheet) for v in ex)
-    winner = jax.lax.optimization_barrier(tuple(v / total for v in ex))
-    membership = orient_pool(winner, config)
-    strength = sum(jnp.sum(wk * rk, axis=sheet) for wk, rk in zip(winner, regions))
-    return regions, winner, membership, strength
+    return [v / total for v in ex]
 
 
-def select(c: jnp.ndarray, config: ReflexConfig):
+def select(c: jax.Array, config: ReflexConfig):
     """Soft winner-take-all over regions of biased class c firing.
 
     Args:
@@ -113,5 +91,11 @@ def select(c: jnp.ndarray, config: ReflexConfig):
       axes); each cell's membership of the chosen region in [0, 1]; and the chosen region's
       expected pooled firing ``[*lanes]``.
     """
-    regions, winner, membership, strength = orient_select(list(c), config)
-    return jnp.stack(regions), jnp.stack(winner), jnp.stack(membership), strength
+    lanes = (1,) * (c.ndim - 3)
+    awk = awkwardness(c.shape[1:3], config)
+    regions = pool(c * awk.reshape(awk.shape + lanes), config)
+    top = jnp.max(regions, axis=(0, 1, 2))
+    winner = jnp.stack(winner_take_all(list(regions), top, config.temperature))
+    membership = pool(winner, config)
+    strength = jnp.sum(winner * regions, axis=(0, 1, 2))
+    return regions, winner, membership, strength

@@ -43,9 +43,10 @@ from typing import NamedTuple
 
 import numpy as np
 
+from tectum._numerics import EPS, openings
 from tectum.config import ReflexConfig
 from tectum.detectors import kernels
-from tectum.hand import FINGER_TOL, INNER_MIN, PALM_TOL, SLOT_MIN
+from tectum.hand import FINGER_TOL, HAND, INNER_MIN, PALM_TOL, SLOT_MIN, Hand, as_hand
 from tectum.motor import GraspCommand
 
 __all__ = ["CELL", "FINGER_CELL", "REGION", "SerialSheets", "reflex", "sheets", "footprint", "sound"]
@@ -54,7 +55,6 @@ CELL = np.dtype([("i", np.int64), ("j", np.int64), ("k", np.int64), ("excitation
 FINGER_CELL = np.dtype(CELL.descr + [("opening", np.int64)])
 REGION = np.dtype(CELL.descr + [("winner", np.float64)])
 
-_EPS = 1e-12  # as tectum.motor: weight sums at or below this divide to zero
 _SUB = 8  # as tectum.hand.footprint: quadrature points per unit length
 
 
@@ -128,11 +128,6 @@ def _detector_lists(retina, config):
     return np.concatenate(a_out), np.concatenate(b_out)
 
 
-def _openings(config) -> np.ndarray:
-    m = config.n_openings
-    return (config.max_opening / 2) * (np.arange(1, m + 1) / m)
-
-
 def _read(b_keys, b_vals, ti, tj, shape):
     """Firing of the b cells at ``(ti, tj)`` from one orientation's sorted list; zero where absent."""
     h, w = shape
@@ -154,7 +149,7 @@ def _bilinear_taps(off):
 def _concurrence_lists(a, b, config, shape):
     """Class d, e (``FINGER_CELL``) and c (``CELL``) lists from the a and b lists."""
     n, m = config.n_orient, config.n_openings
-    dist = _openings(config) + config.finger_width / 2
+    dist = openings(config) + config.finger_width / 2
     by_k = {}
     for k in range(n):
         sel = b[b["k"] == k]
@@ -243,14 +238,14 @@ def _mean_opening(cells, index, n_c, opening):
     """Per c cell: the firing-weighted mean opening of its d (or e) cells, as ``_safe_div``."""
     num = np.bincount(index, cells["excitation"] * opening[cells["opening"]], n_c)
     den = np.bincount(index, cells["excitation"], n_c)
-    return np.where(den > _EPS, num / np.where(den > _EPS, den, 1.0), 0.0)
+    return np.where(den > EPS, num / np.where(den > EPS, den, 1.0), 0.0)
 
 
 def _command(c, held, gx, gy, weight, strength, config):
     total = float(weight.sum())
 
     def mean(v):
-        return float(np.sum(weight * v)) / total if total > _EPS else 0.0
+        return float(np.sum(weight * v)) / total if total > EPS else 0.0
 
     th = c["k"] * (2 * math.pi / config.n_orient)
     theta = math.atan2(mean(np.sin(th)), mean(np.cos(th)))
@@ -266,7 +261,7 @@ def _motor(retina, c, d, e, membership, strength, config, shape):
     if len(c) == 0:
         return GraspCommand(0.0, 0.0, 0.0, 0.0, strength, False)
     h, w = shape
-    opening = _openings(config)
+    opening = openings(config)
     c_key = (c["k"] * h + c["i"]) * w + c["j"]  # sorted: c is built in (k, i, j) order
 
     def index(cells):
@@ -303,10 +298,12 @@ class Footprint(NamedTuple):
     palm: float
 
 
-def footprint(retina, command, max_opening=5.0, finger_length=5.0, finger_width=1.0) -> Footprint:
+def footprint(retina, command, hand: Hand = HAND) -> Footprint:
     """``tectum.hand.footprint`` in numpy: the same midpoint quadrature (``_SUB`` points per unit
-    along each side of every part), for one command on one retina ``[H, W]``."""
-    l, fw = finger_length, finger_width
+    along each side of every part), for one command on one retina ``[H, W]`` and a ``Hand`` (or a
+    config carrying one)."""
+    hand = as_hand(hand)
+    max_opening, l, fw = hand.max_opening, hand.finger_length, hand.finger_width
     half = min(max(float(command.width), 0.0), max_opening) / 2.0
     c, s = math.cos(command.theta), math.sin(command.theta)
 
@@ -336,7 +333,7 @@ def sound(retina, command, config: ReflexConfig = ReflexConfig()) -> bool:
         return False
     if not 0 < command.width <= config.max_opening + 1e-4:
         return False
-    f = footprint(retina, command, config.max_opening, config.finger_length, config.finger_width)
+    f = footprint(retina, command, config.hand)
     return (f.left <= FINGER_TOL and f.right <= FINGER_TOL and f.palm <= PALM_TOL
             and f.slot >= SLOT_MIN and f.inner >= INNER_MIN)
 

@@ -26,6 +26,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from tectum.config import ReflexConfig
 from tectum.motor import GraspCommand
+from tectum.reflex import batched_reflex, check_retina
 
 __all__ = ["batch_sharding", "reflex_sharded"]
 
@@ -43,14 +44,12 @@ def batch_sharding(devices=None) -> NamedSharding:
 
 @functools.lru_cache(maxsize=None)
 def _program(mesh: Mesh):
-    from tectum.reflex import _reflex
-
     spec = PartitionSpec("batch")
-    return jax.jit(_shard_map(lambda r, c: _reflex(r, c), mesh=mesh, in_specs=(spec, PartitionSpec()),
+    return jax.jit(_shard_map(batched_reflex, mesh=mesh, in_specs=(spec, PartitionSpec()),
                               out_specs=spec))
 
 
-def reflex_sharded(retina, config: ReflexConfig = ReflexConfig(), devices=None) -> GraspCommand:
+def reflex_sharded(retina: jax.Array, config: ReflexConfig = ReflexConfig(), devices=None) -> GraspCommand:
     """``tectum.reflex`` on ``retina [N, H, W]`` split over ``devices`` along the batch axis.
 
     Args:
@@ -60,9 +59,7 @@ def reflex_sharded(retina, config: ReflexConfig = ReflexConfig(), devices=None) 
     Returns:
       ``GraspCommand`` with leaves ``[N]``, sharded over the mesh.
     """
-    from tectum.reflex import _check
-
-    retina = _check(retina)
+    retina = check_retina(retina)
     if retina.ndim != 3:
         raise ValueError(f"reflex_sharded takes a batch [N, H, W], got shape {tuple(retina.shape)}")
     sharding = batch_sharding(devices)

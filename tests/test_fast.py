@@ -1,7 +1,8 @@
-"""The fast detector, read-out and pooling paths against their references: the dense stacked
-convolution (``tectum.detectors.dense_tongue_and_bound``) and a direct numpy convolution, for all
-eight orientations, on random retinas; the d/e-free ``finger_room`` against ``concurrence``; the
-reflex's lane layout against the per-sheet ``sheets``. Never a timing."""
+"""The fast paths against their references: the sparse detectors (readable and lane forms) against the
+dense stacked convolution (``tectum.detectors.dense_tongue_and_bound``) and a direct numpy
+convolution, for all eight orientations, on random retinas; the d/e-free lane read-out
+(``tectum._lanes.orient_finger_room``) against ``concurrence`` and ``finger_room``; each lane stage
+against its readable form; the reflex's lane layout against the per-sheet ``sheets``. Never a timing."""
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -10,8 +11,10 @@ from hypothesis import given, settings, strategies as st
 
 import tectum
 from tectum import ReflexConfig
+from tectum import _lanes
 from tectum.concurrence import concurrence, finger_room
 from tectum.detectors import dense_tongue_and_bound, kernels, tongue_and_bound
+from tectum.select import select
 
 CFG = ReflexConfig()
 MAP_RTOL = {np.float32: 1e-5}
@@ -50,10 +53,12 @@ def test_fast_detectors_equal_dense_and_numpy_for_all_orientations(retina):
     retina = retina.astype(np.float32)
     a, b = tongue_and_bound(jnp.asarray(retina), CFG)
     a0, b0 = dense_tongue_and_bound(jnp.asarray(retina), CFG)
+    al, bl = _lanes.orient_maps(jnp.asarray(retina), CFG)
     an, bn = _numpy_maps(retina, CFG)
     assert a.shape == b.shape == (CFG.n_orient,) + retina.shape
     for k in range(CFG.n_orient):
         _close(a[k], a0[k]), _close(b[k], b0[k]), _close(a[k], an[k]), _close(b[k], bn[k])
+        _close(al[k], a0[k]), _close(bl[k], b0[k])
 
 
 def test_fast_detectors_take_trailing_lanes():
@@ -66,17 +71,31 @@ def test_fast_detectors_take_trailing_lanes():
 
 @settings(max_examples=3, deadline=None)
 @given(retinas)
-def test_finger_room_equals_concurrence(retina):
+def test_lane_finger_room_equals_concurrence(retina):
     a, b = tongue_and_bound(jnp.asarray(retina, jnp.float32), CFG)
     d, e, c = concurrence(a, b, CFG)
-    c2, ol, orr = finger_room(a, b, CFG)
+    c2, ol, orr = (np.stack(x) for x in _lanes.orient_finger_room(list(a), list(b), CFG))
+    ol_ref, orr_ref = finger_room(d, e, CFG)
     o = np.asarray(tectum.concurrence.openings(CFG), np.float32)[:, None, None, None]
     d, e = np.asarray(d, np.float64), np.asarray(e, np.float64)
     ds, es = d.sum(0), e.sum(0)
     ok_l, ok_r = ds > 1e-6, es > 1e-6
     _close(c2, c)
-    np.testing.assert_allclose(np.asarray(ol)[ok_l], ((d * o).sum(0) / np.where(ok_l, ds, 1))[ok_l], rtol=1e-4, atol=1e-5)
-    np.testing.assert_allclose(np.asarray(orr)[ok_r], ((e * o).sum(0) / np.where(ok_r, es, 1))[ok_r], rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(ol[ok_l], ((d * o).sum(0) / np.where(ok_l, ds, 1))[ok_l], rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(orr[ok_r], ((e * o).sum(0) / np.where(ok_r, es, 1))[ok_r], rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(ol[ok_l], np.asarray(ol_ref)[ok_l], rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(orr[ok_r], np.asarray(orr_ref)[ok_r], rtol=1e-4, atol=1e-5)
+
+
+@pytest.mark.parametrize("region_orients", [3, 8])
+def test_lane_select_equals_select(region_orients):
+    cfg = CFG.replace(region_orients=region_orients)
+    c = jnp.asarray(np.random.default_rng(4).random((CFG.n_orient, 30, 30)) ** 4, jnp.float32)
+    want = select(c, cfg)
+    got = _lanes.orient_select(list(c), cfg)
+    for w, g in zip(want[:3], got[:3]):
+        _close(np.stack(g), w)
+    np.testing.assert_allclose(got[3], want[3], rtol=1e-5)
 
 
 def _paper_and_random(n=6):

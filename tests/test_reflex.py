@@ -169,12 +169,12 @@ def test_batch_equals_single_scenes_and_jit_equals_no_jit():
 
 
 def test_second_call_does_not_recompile():
-    from tectum.reflex import _reflex
+    from tectum.reflex import batched_reflex
     r = paper.retina("fig4")
     tectum.reflex(r, CFG)
-    n = _reflex._cache_size()
+    n = batched_reflex._cache_size()
     tectum.reflex(paper.retina("fig6"), CFG.replace(inhibition=3.0, temperature=0.01))
-    assert _reflex._cache_size() == n
+    assert batched_reflex._cache_size() == n
 
 
 def test_traced_parameters_sweep_is_a_vmap():
