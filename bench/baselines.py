@@ -190,7 +190,7 @@ def _multiple(v, q):
     return abs(v / q - round(v / q)) < 1e-9
 
 
-def _grid(shape, config):
+def exhaustive_grid(shape, config):
     """(pose radius Rp, sample radius R, poses per axis P, first pose boundary index k0)."""
     h, w = shape
     rp = math.ceil(math.hypot(h, w) / 2 / EXHAUSTIVE_STEP) * EXHAUSTIVE_STEP
@@ -221,7 +221,7 @@ def _screen(image, phi, shape, config):
 
     Returns ``(score [n_widths, P, P], s_pose [P], t_pose [P])`` with ``-inf`` where a pose fails the
     screen (the same thresholds as ``tectum.hand.sound``, on the ``_SAMPLE`` quadrature)."""
-    rp, r, p, k0 = _grid(shape, config)
+    rp, r, p, k0 = exhaustive_grid(shape, config)
     step = int(round(EXHAUSTIVE_STEP / _SAMPLE))
     l, fw = config.finger_length, config.finger_width
     cs = jnp.pad(jnp.cumsum(image, 0), ((1, 0), (0, 0)))
@@ -287,7 +287,7 @@ def exhaustive_one(retina, config: ReflexConfig = ReflexConfig()) -> GraspComman
     if not (_multiple(config.finger_length / 2, _SAMPLE) and _multiple(config.finger_width, _SAMPLE)
             and all(_multiple(w / 2, _SAMPLE) and w <= config.max_opening for w in EXHAUSTIVE_WIDTHS)):
         raise ValueError("exhaustive search needs hand sizes on its sample grid and widths <= max_opening")
-    rp, r, p, _ = _grid(shape, config)
+    rp, r, p, _ = exhaustive_grid(shape, config)
     if EXHAUSTIVE_ANGLES % 4:
         raise ValueError("EXHAUSTIVE_ANGLES must be a multiple of 4")
     quarter = EXHAUSTIVE_ANGLES // 4

@@ -296,7 +296,7 @@ def main(argv=None):
 def _direct_search_flops(shape, cfg):
     """FLOPs of the direct exhaustive search: ``tectum.hand.sound`` (its own quadrature) on every pose
     of the same grid (XLA's cost analysis of one call, times the number of poses)."""
-    _, _, p, _ = baselines._grid(shape, cfg)
+    _, _, p, _ = baselines.exhaustive_grid(shape, cfg)
     poses = baselines.EXHAUSTIVE_ANGLES * len(baselines.EXHAUSTIVE_WIDTHS) * p * p
     one = jax.jit(lambda r, c: sound(r, c, cfg.hand))
     z = jnp.float32(0.0)

@@ -45,12 +45,14 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
-from mujoco import mjx
 
 from . import world
+from ._quiet import import_mjx
 from .scenes import polygon_distance
 from tectum.hand import HAND, Hand
 from tectum.raster import check_polygon, polygon_area
+
+mjx = import_mjx()
 
 __all__ = ["TrialConfig", "TrialResult", "TrialSetup", "RawTrials", "prepare", "run", "outcome", "grasp_trials",
            "mjx_program", "MIN_OBJECT_SIZE", "MIN_OBJECT_AREA"]

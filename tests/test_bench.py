@@ -21,21 +21,14 @@ from tectum.sim import scenes
 from tectum import ReflexConfig
 from tectum.hand import rect_polygon, sound
 
-jax.config.update("jax_compilation_cache_dir", os.path.expanduser("~/.cache/tectum-jax"))
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+from conftest import ROOT, bar_retina as _bar
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CFG = ReflexConfig()
 POS_TOL = 1e-4  # float32 retina units
 # cm: a trial in a sharded batch against the same trial unsharded. Success is identical; the lift is
 # float32 contact dynamics vectorised at another batch width (measured 0.04-0.08 cm), tests/test_trials.py's
 # tolerance for MJX against itself in another batch.
 LIFT_TOL = 0.5
-
-
-def _bar(angle=0.3, centre=(25.0, 25.0), length=10.0, width=2.0):
-    poly = rect_polygon(angle, centre, (-length / 2, length / 2, -width / 2, width / 2))
-    return tectum.rasterise([poly], (50, 50))
 
 
 @pytest.fixture(scope="module")
@@ -121,6 +114,7 @@ def _run(args, env=None, timeout=600):
     return p
 
 
+@pytest.mark.slow
 def test_success_program_tiny(tmp_path):
     out = tmp_path / "success.json"
     _run(["-m", "bench.success", "--tiny", "--json", str(out), "--workers", "1"])
@@ -137,6 +131,7 @@ def test_success_program_tiny(tmp_path):
     assert (tmp_path / "success.png").exists()
 
 
+@pytest.mark.slow
 def test_trials_program_tiny(tmp_path):
     out = tmp_path / "trials.json"
     _run(["-m", "bench.trials", "--tiny", "--json", str(out), "--workers", "1"])
@@ -164,13 +159,14 @@ sc2 = _trials.generate("two", 4, seed=3)
 objs = [s.polygons for s in sc + sc2]
 cmd = tectum.reflex(np.stack([s.retina for s in sc + sc2]).astype(np.float32))
 cmd = jax.tree_util.tree_map(np.asarray, cmd)
-one = _trials.run(objs, cmd, cfg, devices=jax.devices()[:1], skip_unattempted=False)
-two = _trials.run(objs, cmd, cfg, skip_unattempted=False)
+one = _trials.run(objs, cmd, cfg, devices=jax.devices()[:1])
+two = _trials.run(objs, cmd, cfg)
 print(json.dumps({"one": one.success.tolist(), "two": two.success.tolist(),
                   "lift": float(np.nanmax(np.abs(one.lift - two.lift))), "n": len(objs)}))
 """
 
 
+@pytest.mark.slow
 def test_mjx_batch_sharded_over_two_devices_matches_unsharded():
     p = _run(["-c", _SHARDED], env={"XLA_FLAGS": "--xla_force_host_platform_device_count=2"})
     r = json.loads(p.stdout.strip().splitlines()[-1])

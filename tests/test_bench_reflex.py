@@ -5,11 +5,14 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 KEYS = {"speedup_vs_serial", "scenes_per_matmul_gflop", "matmul_gflops", "latency_ms_p50", "latency_ms_p99",
         "scenes_per_s", "compile_s", "device_kind", "machine", "versions"}
 
 
+@pytest.mark.slow
 def test_bench_reflex_tiny_writes_json_and_plot(tmp_path):
     out = tmp_path / "reflex.json"
     env = dict(os.environ, JAX_PLATFORMS="cpu", JAX_COMPILATION_CACHE_DIR=os.path.expanduser("~/.cache/tectum-jax"))

@@ -113,6 +113,7 @@ def test_grasp_bad_input(tmp_path, capsys):
     assert got == 2 and "--size" in err
 
 
+@pytest.mark.slow
 def test_no_traceback_from_the_console_entry():
     r = subprocess.run([sys.executable, "-m", "tectum.cli", "grasp", "/nonexistent/picture.png"],
                        capture_output=True, text=True, timeout=120)

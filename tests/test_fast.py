@@ -16,11 +16,9 @@ from tectum.concurrence import concurrence, finger_room
 from tectum.detectors import dense_tongue_and_bound, kernels, tongue_and_bound
 from tectum.select import select
 
+from conftest import ANG_TOL as ANGLE_TOL, MAP_ATOL, MAP_RTOL, POS_TOL
+
 CFG = ReflexConfig()
-MAP_RTOL = {np.float32: 1e-5}
-MAP_ATOL = {np.float32: 1e-6}
-POS_TOL = 1e-3  # retina units
-ANGLE_TOL = 1e-3  # radians
 
 
 def _numpy_maps(retina, config):

@@ -14,21 +14,9 @@ from tectum.detectors import kernel_radius, kernels
 from tectum.hand import rect_polygon
 from tectum.raster import rasterise
 
+from conftest import ANG_TOL, POS_TOL, angle_diff as _angle_diff, bar as _bar, one as _one
+
 CFG = tectum.ReflexConfig()
-POS_TOL = 1e-3  # retina units: float32 sums in another order
-ANG_TOL = 1e-3  # radians
-
-
-def _angle_diff(a, b):
-    return (a - b + math.pi) % (2 * math.pi) - math.pi
-
-
-def _bar(theta=0.4, centre=(15.0, 20.0), length=12.0, width=2.0):
-    return rect_polygon(theta, centre, (0.0, length, -width / 2, width / 2))
-
-
-def _one(cmd, i):
-    return jax.tree_util.tree_map(lambda v: v[i], cmd)
 
 
 # --- kernels -------------------------------------------------------------------------------------

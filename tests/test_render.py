@@ -9,8 +9,7 @@ from tectum.sim import render
 from tectum.sim.trials import TrialConfig, grasp_trials
 from tectum.hand import rect_polygon
 
-BAR = rect_polygon(0.0, (25, 25), (-3, 3, -1, 1))  # 6 x 2 cm, as tests/test_trials.py
-GOOD = (29.5, 25.0, math.pi, 3.5)  # across its width from the right: tests/test_trials.py says it succeeds
+from conftest import BAR, BAR_GRASP as GOOD  # tests/test_trials.py: it succeeds
 BESIDE = (25.0, 35.0, -math.pi / 2, 3.5)  # fingers close on the table in front of the bar
 LIFTED_CM = 5.0  # TrialConfig.success_lift
 

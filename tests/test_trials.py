@@ -5,7 +5,6 @@ MJX pads every batch to whole chunks of ``TrialConfig.map_batch`` (32), so all o
 compiled shape (~20-70 s cold on 2 cores, a few s from the persistent cache).
 """
 import math
-import os
 
 import jax
 import numpy as np
@@ -16,8 +15,7 @@ from tectum.sim import scenes, trials
 from tectum.sim.trials import TrialConfig, grasp_trials
 from tectum.hand import rect_polygon
 
-jax.config.update("jax_compilation_cache_dir", os.path.expanduser("~/.cache/tectum-jax"))
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+from conftest import BAR, BAR_GRASP
 
 LIFT_TOL = 0.5  # cm: MJX float32 against itself in another batch
 AGREE_MIN = 0.9  # on a small sample; the 95% target is measured on ~200 trials (sim/trials.py)
@@ -25,7 +23,6 @@ REFLEX_MIN = 0.7  # success floor of the reflex on single graspable objects, poo
 PER_FAMILY = 8
 BATCH = 32
 
-BAR = rect_polygon(0.0, (25, 25), (-3, 3, -1, 1))  # 6 x 2 cm
 TILTED = rect_polygon(0.3, (25, 25), (-5, 5, -1, 1))  # 10 x 2 cm at 0.3 rad
 WIDE = rect_polygon(0.0, (25, 25), (-5, 5, -5, 5))  # 10 x 10 cm
 
@@ -38,7 +35,7 @@ def _end_of(angle, centre, half_length):
 # name, objects, command, should succeed
 _tip = _end_of(0.3, (25, 25), 5.0)
 CASES = [
-    ("bar across its width, fingers to its middle", [BAR], (29.5, 25, math.pi, 3.5), True),
+    ("bar across its width, fingers to its middle", [BAR], BAR_GRASP, True),
     ("tilted bar near its end", [TILTED], (_tip[0], _tip[1], 0.3 + math.pi, 3.0), True),
     ("bar, the other end", [BAR], (20.5, 25, 0.0, 3.0), True),
     ("empty air", [BAR], (40, 40, 0.0, 3.0), False),
@@ -49,6 +46,9 @@ CASES = [
 ]
 
 
+STEPS_MJX = pytest.mark.slow  # on every test that steps MJX
+
+
 @pytest.fixture(scope="module")
 def known():
     objs = [c[1] for c in CASES]
@@ -56,6 +56,7 @@ def known():
     return objs, cmds, grasp_trials(objs, cmds), grasp_trials(objs, cmds, engine="native")
 
 
+@STEPS_MJX
 @pytest.mark.parametrize("k", range(len(CASES)), ids=[c[0] for c in CASES])
 def test_known_grasps(known, k):
     _, _, mjx_result, native_result = known
@@ -66,12 +67,14 @@ def test_known_grasps(known, k):
         assert mjx_result.lift[k] > 9.0 and 1.0 < mjx_result.gap[k] < 2.2  # 2 cm bar, soft contacts
 
 
+@STEPS_MJX
 def test_palm_on_top_is_blocked_and_bad_commands_flagged(known):
     _, _, r, _ = known
     assert r.blocked[4] and r.blocked[5]
     assert not r.attempted[6] and not r.attempted[7] and r.attempted[:6].all()
 
 
+@STEPS_MJX
 def test_tongue_tip():
     """A blob (8 x 8) with a tongue 3 wide sticking out 6: fingers either side of the tongue's tip."""
     blob = np.array([[17, 21], [25, 21], [25, 23.5], [31, 23.5], [31, 26.5], [25, 26.5], [25, 29], [17, 29]], float)
@@ -81,6 +84,7 @@ def test_tongue_tip():
     assert r.success[0], r  # held by its tip, the blob tilts and slips a little: no full lift
 
 
+@STEPS_MJX
 def test_batch_equals_its_trials_one_by_one(known):
     objs, cmds, batch, _ = known
     for k in (0, 4):
@@ -89,6 +93,7 @@ def test_batch_equals_its_trials_one_by_one(known):
         assert abs(one.lift[0] - batch.lift[k]) < LIFT_TOL
 
 
+@STEPS_MJX
 def test_one_compile_per_batch_shape(known):
     program = trials._mjx_program(TrialConfig())
     before = program._cache_size()
@@ -129,6 +134,7 @@ def reflex_trials():
     return sc, mjx_result, grasp_trials(objs, cmd, engine="native")
 
 
+@STEPS_MJX
 def test_reflex_on_every_family(reflex_trials):
     sc, r, _ = reflex_trials
     fam = np.array([s.family for s in sc])
@@ -139,6 +145,7 @@ def test_reflex_on_every_family(reflex_trials):
     assert not r.success[fam == "too_wide"].any()
 
 
+@STEPS_MJX
 def test_mjx_agrees_with_native(reflex_trials):
     _, r, n = reflex_trials
     agree = np.mean(r.success == n.success)
