@@ -1,5 +1,6 @@
-"""What every benchmark program shares: machine and version facts, a progress bar, JSON written
-atomically, the persistent compilation cache."""
+"""What every benchmark program shares: machine and version facts, the persistent compilation cache;
+and, from ``tectum.report``, the progress bar and JSON written atomically (the command line uses them
+too)."""
 from __future__ import annotations
 
 import json
@@ -9,7 +10,8 @@ import sys
 import time
 
 import jax
-import numpy as np
+
+from tectum.report import Progress, write_json
 
 __all__ = ["machine", "Progress", "write_json", "use_cache", "select_device"]
 
@@ -71,56 +73,3 @@ def _git():
         return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "") if head.returncode == 0 else None
     except (OSError, subprocess.SubprocessError):
         return None
-
-
-class Progress:
-    """A one-line progress bar on stderr (no dependency)."""
-
-    def __init__(self, total, label=""):
-        self.total, self.done, self.label, self.t0 = max(total, 1), 0, label, time.perf_counter()
-        self._draw()
-
-    def update(self, k=1, label=None):
-        self.done += k
-        if label is not None:
-            self.label = label
-        self._draw()
-
-    def _draw(self):
-        frac = min(self.done / self.total, 1.0)
-        el = time.perf_counter() - self.t0
-        eta = el / frac - el if frac > 0 else float("nan")
-        bar = "#" * int(30 * frac) + "-" * (30 - int(30 * frac))
-        sys.stderr.write(f"\r[{bar}] {100 * frac:5.1f}% {el:6.0f}s eta {eta:6.0f}s {self.label[:40]:<40}")
-        sys.stderr.flush()
-
-    def close(self):
-        sys.stderr.write("\n")
-
-
-def _plain(o):
-    if isinstance(o, dict):
-        return {str(k): _plain(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_plain(v) for v in o]
-    if isinstance(o, (np.floating, float)):
-        return None if not np.isfinite(o) else float(o)
-    if isinstance(o, np.integer):
-        return int(o)
-    if isinstance(o, np.bool_):
-        return bool(o)
-    if isinstance(o, np.ndarray):
-        return _plain(o.tolist())
-    return o
-
-
-def write_json(path, obj):
-    """Write ``obj`` to ``path`` atomically (a crash mid-write leaves the previous file)."""
-    if not path:
-        return
-    d = os.path.dirname(os.path.abspath(path))
-    os.makedirs(d, exist_ok=True)
-    tmp = path + ".tmp"
-    with open(tmp, "w") as fh:
-        json.dump(_plain(obj), fh, indent=1)
-    os.replace(tmp, path)

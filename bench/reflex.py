@@ -16,40 +16,20 @@ every local device (``tectum.shard``). Writes JSON and a PNG plot beside it.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import platform
-import sys
 import time
 
 import numpy as np
+
+from tectum.report import Progress, write_json
 
 FULL_BATCHES = (1, 4, 16, 64, 256, 1024, 4096, 16384)
 QUICK_BATCHES = (1, 16, 256, 1024)
 TINY_BATCHES = (1, 4)
 FAMILIES = ("bar", "ellipse", "pointed_bar", "L", "T", "cross", "small_blob", "lobed_blob", "lumpy",
             "two", "three", "too_wide")
-
-
-class Progress:
-    """A one-line progress bar on stderr (stdlib only)."""
-
-    def __init__(self, total: int, label: str, width: int = 30):
-        self.total, self.label, self.width, self.done = max(total, 1), label, width, 0
-        self.tty = sys.stderr.isatty()
-
-    def step(self, what: str = "") -> None:
-        self.done += 1
-        filled = int(self.width * self.done / self.total)
-        line = f"{self.label} [{'#' * filled}{'.' * (self.width - filled)}] {self.done}/{self.total} {what}"
-        if self.tty:
-            sys.stderr.write("\r" + line[:120].ljust(120))
-            if self.done >= self.total:
-                sys.stderr.write("\n")
-        else:
-            sys.stderr.write(line + "\n")
-        sys.stderr.flush()
 
 
 def synthetic_retinas(n: int, seed: int = 0, shape=(50, 50)) -> np.ndarray:
@@ -181,6 +161,7 @@ def main(argv=None) -> dict:
     except ImportError:
         pass
     bar.step("serial")
+    bar.close()
 
     best_b = max(scenes_per_s, key=scenes_per_s.get)
     best = scenes_per_s[best_b]
@@ -215,10 +196,7 @@ def main(argv=None) -> dict:
         "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     }
     _table(result)
-    if args.json:
-        os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
-        with open(args.json, "w") as f:
-            json.dump(result, f, indent=1)
+    write_json(args.json, result)
     png = args.png or (os.path.splitext(args.json)[0] + ".png" if args.json else None)
     if png:
         _plot(result, png)

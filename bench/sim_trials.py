@@ -15,6 +15,7 @@ import jax
 import numpy as np
 
 import tectum
+from tectum.report import write_json
 from tectum.sim import scenes
 from tectum.sim import trials as st
 from tectum.sim.trials import TrialConfig, grasp_trials
@@ -133,8 +134,7 @@ def main():
     out["batch"]["native_s_with_build"] = time.perf_counter() - t
     out["batch"]["agreement"] = float(np.mean(rn.success == rb.success))
     print(json.dumps(out["batch"], indent=1))
-    with open(a.out, "w") as fh:
-        json.dump(out, fh, indent=1)
+    write_json(a.out, out)
 
 
 if __name__ == "__main__":

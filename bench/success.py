@@ -197,7 +197,7 @@ def main(argv=None):
     p.add_argument("--tiny", action="store_true", help="4 scenes of three families (tests)")
     p.add_argument("--families", nargs="+", default=None)
     p.add_argument("--engine", choices=("auto", "mjx", "native"), default="auto",
-                   help="auto: MJX on an accelerator, native MuJoCo on the CPU (faster there, shared/notes/MJX.md)")
+                   help="auto: MJX on an accelerator, native MuJoCo on the CPU (faster there, docs/measurements.md)")
     p.add_argument("--device", default=None, help="cpu or gpu (default: JAX's default backend)")
     p.add_argument("--chunk", type=int, default=64, help="scenes per command batch")
     p.add_argument("--workers", type=int, default=max(1, (os.cpu_count() or 1)), help="processes building scenes")

@@ -92,9 +92,9 @@ class TrialConfig:
     max_objects: int = 3  # object slots in every model (the "three" family)
     boxes_per_object: int = 8  # 2-4% area error on curved shapes (sim.world.object_boxes)
     feet: int = 4  # support points per object: a rectangle's corners
-    dt: float = 0.004  # the largest step that stayed stable (MJX.md)
-    iterations: int = 4  # Newton iterations (MJX.md: fewer gave NaNs)
-    ls_iterations: int = 6  # line-search iterations (MJX.md)
+    dt: float = 0.004  # the largest step that stayed stable (docs/measurements.md)
+    iterations: int = 4  # Newton iterations (docs/measurements.md: fewer gave NaNs)
+    ls_iterations: int = 6  # line-search iterations (docs/measurements.md)
     max_geom_pairs: int = 8  # hand-box pairs solved per step: fingers and palm on up to 8 boxes
     start_clearance: float = 1.0  # fingertips start this far above the tallest object top
     tip_clearance: float = 0.3  # fingertips stop this far above the table (table contacts are off)
@@ -486,7 +486,7 @@ def _mjx_trial(base, pairs, cfg, fields, qpos, ctrl):
 def _single_threaded_lapack():
     """Make the OpenBLAS behind jaxlib's CPU LAPACK (scipy's, through ``scipy.linalg.cython_lapack``)
     single-threaded. The Newton solver's Cholesky runs there; its thread pool, called from XLA's own
-    worker threads, is where the batched trials deadlocked with every thread asleep (shared/notes/MJX.md).
+    worker threads, is where the batched trials deadlocked with every thread asleep (docs/measurements.md).
     On 24 x 24 matrices its threads only add hand-offs."""
     import ctypes
     import glob

@@ -10,12 +10,13 @@ Heavy imports (jax, mujoco) happen inside the subcommands, so ``--help`` is quic
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import sys
 import time
 from pathlib import Path
+
+from tectum.report import Progress, write_json
 
 __all__ = ["main"]
 
@@ -138,7 +139,7 @@ def cmd_demo(args):
         print(f"{name:6} {r['x']:7.2f} {r['y']:7.2f} {r['theta_deg']:6.1f}d {r['width']:6.2f} {n_c:8d}  "
               f"{'yes' if r['valid'] else 'no'}")
         files += _demo_scene(name, rets[i], one, config, out)
-    (out / "commands.json").write_text(json.dumps(rows, indent=2) + "\n")
+    write_json(out / "commands.json", rows, indent=2)
     print(f"x, y: palm centre (retina units); theta: approach direction; c cells: excited class c cells "
           f"in the chosen region (the paper reports eleven for fig4).")
     print(f"reflex (3 scenes, with compilation) {t_reflex:.1f} s; wrote {len(files)} PNGs and "
@@ -173,7 +174,7 @@ def cmd_grasp(args):
     y_px = (args.size - float(cmd.y)) * img.scale - img.pad[1]
     record.update(image=str(args.image), retina_size=args.size, invert=bool(args.invert),
                   pixels_per_unit=img.scale, palm_pixel={"column": x_px, "row": y_px})
-    (out / f"{stem}_command.json").write_text(json.dumps(record, indent=2) + "\n")
+    write_json(out / f"{stem}_command.json", record, indent=2)
 
     fig, (a0, a1) = _figure(2)
     h, w = img.picture.shape[:2]
@@ -197,26 +198,6 @@ def cmd_grasp(args):
 
 
 # --- evaluate -----------------------------------------------------------------------------------------
-
-class _Progress:
-    """A one-line progress bar on stderr (a line per update when stderr is not a terminal)."""
-
-    def __init__(self, total, label, width=30):
-        self.total, self.label, self.width, self.done = total, label, width, 0
-        self.t0 = time.perf_counter()
-        self.tty = sys.stderr.isatty()
-
-    def update(self, n):
-        self.done += n
-        frac = self.done / max(self.total, 1)
-        bar = "#" * round(frac * self.width)
-        rate = self.done / max(time.perf_counter() - self.t0, 1e-9)
-        line = f"{self.label} [{bar:<{self.width}}] {self.done}/{self.total} ({rate:.1f}/s)"
-        sys.stderr.write(("\r" + line) if self.tty else line + "\n")
-        if self.tty and self.done >= self.total:
-            sys.stderr.write("\n")
-        sys.stderr.flush()
-
 
 def cmd_evaluate(args):
     import jax
@@ -243,7 +224,7 @@ def cmd_evaluate(args):
     n, batch = len(sc), min(args.batch, len(sc))
     success = np.zeros(n, bool)
     attempted = np.zeros(n, bool)
-    bar = _Progress(n, f"trials ({args.engine})")
+    bar = Progress(n, f"trials ({args.engine})", unit="trial")
     for s in range(0, n, batch):
         idx = np.arange(s, s + batch) % n  # the last chunk wraps round: one batch shape, one compile
         r = grasp_trials([objs[i] for i in idx], rows[idx], config, engine=args.engine)
@@ -251,6 +232,7 @@ def cmd_evaluate(args):
         success[take] = r.success[: len(take)]
         attempted[take] = r.attempted[: len(take)] & cmd.valid[take]
         bar.update(len(take))
+    bar.close()
     fam = np.array([s.family for s in sc])
     summary = {}
     print(f"\n{'family':12} {'trials':>6} {'valid':>6} {'success':>8}")
@@ -262,8 +244,8 @@ def cmd_evaluate(args):
             print("-" * 35)
         print(f"{f:12} {m.sum():6d} {attempted[m].mean():6.0%} {success[m].mean():8.1%}")
     if args.json:
-        Path(args.json).write_text(json.dumps({"engine": args.engine, "n": args.n, "seed": args.seed,
-                                               "families": summary}, indent=2) + "\n")
+        write_json(args.json, {"engine": args.engine, "n": args.n, "seed": args.seed, "families": summary},
+                   indent=2)
     if args.save_failures:
         _save_failures(args, sc, rows, cmd, success, config)
     return 0 if success.any() else 1
@@ -278,7 +260,7 @@ def _save_failures(args, sc, rows, cmd, success, config):
     out = Path(args.save_failures)
     out.mkdir(parents=True, exist_ok=True)
     failed = np.flatnonzero(~success)[: args.max_failures]
-    bar = _Progress(len(failed), "rendering failures")
+    bar = Progress(len(failed), "rendering failures")
     for i in failed:
         stem = out / f"{sc[i].family}_{i:04d}"
         fig, (ax,) = _figure()
@@ -292,6 +274,7 @@ def _save_failures(args, sc, rows, cmd, success, config):
         if bool(one.valid):
             render.save(sc[i].polygons, rows[i], stem, config)
         bar.update(1)
+    bar.close()
     print(f"saved {len(failed)} failure(s) to {out}/ (retina with the command; frames and GIF of the "
           f"trial replayed in native MuJoCo)")
 

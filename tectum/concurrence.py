@@ -18,7 +18,7 @@ weights), so diagonal offsets are as exact as axis ones. Right fingers read ``b`
 
 The geometric mean is the AND of concurrence on d's and e's own scale (``both``); weighting the motor
 command by it rather than by the bare product halves the angle error on bars at random angles
-(median 6.0 to 2.7 degrees, 90th percentile 12.2 to 5.6, 200 bars 1.5 to 4 wide).
+(docs/measurements.md).
 
 Each bilinear read-out is a stencil of at most four taps, applied as shifted slices of the
 zero-padded b map (``tectum._numerics.shifted_sum``), never as a depthwise convolution. The motor
@@ -82,7 +82,7 @@ def stencil_taps(config: ReflexConfig):
     return _stencil_taps(ReflexConfig(hand=config.hand, n_orient=config.n_orient, n_openings=config.n_openings))
 
 
-def both(d_mean, e_mean):
+def both(d_mean: jax.Array, e_mean: jax.Array) -> jax.Array:
     """Class c firing from a cell's mean d and e firing: their geometric mean ``sqrt(D E)``, the AND
     of concurrence on the same scale as d and e (so c is a firing rate, and weighting by it is the
     paper's "weighted by the firing rate"). Zero where either is zero, with a zero gradient there."""

@@ -102,7 +102,7 @@ class ReflexConfig:
         """Cell orientations in radians, ``[n_orient]``."""
         return [2 * math.pi * k / self.n_orient for k in range(self.n_orient)]
 
-    def resolved_start_pose(self, shape) -> jnp.ndarray:
+    def resolved_start_pose(self, shape) -> jax.Array:
         """The start pose ``[3]`` for a retina of ``shape = (H, W)``."""
         if self.start_pose is None:
             h, w = shape

@@ -120,7 +120,7 @@ def dense_tongue_and_bound(retina: jax.Array, config: ReflexConfig) -> tuple[jax
     return fire(maps[:, 0], maps[:, 1], maps[:, 2], maps[:, 3], config)
 
 
-def fire(ea, ia, eb, ib, config: ReflexConfig):
+def fire(ea: jax.Array, ia: jax.Array, eb: jax.Array, ib: jax.Array, config: ReflexConfig):
     """Class a and b firing from their fields' overlaps (excitatory ``ea``, ``eb``; inhibitory ``ia``,
     ``ib``; any shape): ``a = ea / (w l) exp(-g ia)``, ``b = eb / (w l / 2) exp(-g ib)``."""
     g = config.inhibition

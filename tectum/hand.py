@@ -126,11 +126,11 @@ def field_kernel(theta: float, rect: tuple, radius: int, anchor_s: float = 0.0) 
 class Footprint(NamedTuple):
     """Dark area (retina squares) under each part of the hand at a command; leaves shaped like the
     command's batch."""
-    slot: jnp.ndarray
-    inner: jnp.ndarray
-    left: jnp.ndarray
-    right: jnp.ndarray
-    palm: jnp.ndarray
+    slot: jax.Array
+    inner: jax.Array
+    left: jax.Array
+    right: jax.Array
+    palm: jax.Array
 
 
 _SUB = 8  # quadrature points per unit length

@@ -26,12 +26,12 @@ class GraspCommand(NamedTuple):
     strength: class c excitation of the chosen region (biased), >= 0.
     valid: False where nothing graspable is excited or the retina holds a non-finite value.
     """
-    x: jnp.ndarray
-    y: jnp.ndarray
-    theta: jnp.ndarray
-    width: jnp.ndarray
-    strength: jnp.ndarray
-    valid: jnp.ndarray
+    x: jax.Array
+    y: jax.Array
+    theta: jax.Array
+    width: jax.Array
+    strength: jax.Array
+    valid: jax.Array
 
 
 def motor_command(retina: jax.Array, c: jax.Array, d: jax.Array, e: jax.Array, membership: jax.Array,

@@ -164,7 +164,7 @@ def _sheets(retina, config):
     return _lift(_sheets_one, retina, config)
 
 
-def reflex(retina, config: ReflexConfig = ReflexConfig()) -> GraspCommand:
+def reflex(retina: jax.Array, config: ReflexConfig = ReflexConfig()) -> GraspCommand:
     """The grasp reflex: one motor command per retina.
 
     Args:
@@ -181,7 +181,7 @@ def reflex(retina, config: ReflexConfig = ReflexConfig()) -> GraspCommand:
     return batched_reflex(check_retina(retina), config)
 
 
-def sheets(retina, config: ReflexConfig = ReflexConfig()) -> Sheets:
+def sheets(retina: jax.Array, config: ReflexConfig = ReflexConfig()) -> Sheets:
     """Every intermediate map of the reflex, for plots and analysis (see ``Sheets``)."""
     return _sheets(check_retina(retina), config)
 

@@ -298,7 +298,7 @@ class Footprint(NamedTuple):
     palm: float
 
 
-def footprint(retina, command, hand: Hand = HAND) -> Footprint:
+def footprint(retina: np.ndarray, command, hand: Hand = HAND) -> Footprint:
     """``tectum.hand.footprint`` in numpy: the same midpoint quadrature (``_SUB`` points per unit
     along each side of every part), for one command on one retina ``[H, W]`` and a ``Hand`` (or a
     config carrying one)."""
@@ -327,7 +327,7 @@ def footprint(retina, command, hand: Hand = HAND) -> Footprint:
     )
 
 
-def sound(retina, command, config: ReflexConfig = ReflexConfig()) -> bool:
+def sound(retina: np.ndarray, command, config: ReflexConfig = ReflexConfig()) -> bool:
     """``tectum.hand.clear`` in numpy: the hand of ``config`` at ``command`` is geometrically sound."""
     if not all(math.isfinite(v) for v in (command.x, command.y, command.theta, command.width)):
         return False
@@ -348,7 +348,7 @@ def _retina(retina) -> np.ndarray:
     return r if np.issubdtype(r.dtype, np.floating) else r.astype(np.float32)
 
 
-def sheets(retina, config: ReflexConfig = ReflexConfig()) -> SerialSheets:
+def sheets(retina: np.ndarray, config: ReflexConfig = ReflexConfig()) -> SerialSheets:
     """Every list of the serial reflex (see ``SerialSheets``) for one retina ``[H, W]``.
 
     A retina holding a non-finite value is treated as ``tectum.reflex`` treats it: as empty, with
@@ -370,7 +370,7 @@ def sheets(retina, config: ReflexConfig = ReflexConfig()) -> SerialSheets:
     return SerialSheets(a, b, d, e, c, regions, zero_regions, zero_winner, membership, cmd)
 
 
-def reflex(retina, config: ReflexConfig = ReflexConfig()) -> GraspCommand:
+def reflex(retina: np.ndarray, config: ReflexConfig = ReflexConfig()) -> GraspCommand:
     """The grasp reflex, serially: one ``GraspCommand`` of Python floats (and a bool ``valid``) for
     one retina ``[H, W]``; the same command as ``tectum.reflex`` to float32 rounding.
 
