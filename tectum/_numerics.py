@@ -10,8 +10,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["EPS", "safe_div", "openings", "padded", "shifted_sum", "box_sum"]
+__all__ = ["RANGE_TOL", "EPS", "safe_div", "openings", "padded", "shifted_sum", "box_sum"]
 
+RANGE_TOL = 1e-6  # how far a retina's darkness may stray beyond [0, 1] (rounding of a resampled picture)
 EPS = 1e-12  # weight sums at or below this divide to zero (and a command with no weight is not valid)
 
 

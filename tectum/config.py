@@ -16,6 +16,22 @@ __all__ = ["ReflexConfig"]
 
 
 _HAND_FIELDS = tuple(f.name for f in dataclasses.fields(Hand))
+# The traced gains' domains: each is a rate, a cost or a threshold, never negative. temperature = 0 is
+# the hard winner-take-all (tectum.select).
+_DOMAINS = {"inhibition": 0.0, "temperature": 0.0, "bias_turn": 0.0, "bias_reach": 0.0, "clearance": 0.0,
+            "min_strength": 0.0}
+
+
+def _concrete(value):
+    """``value`` as a float64 numpy array when it is a concrete number or array; ``None`` for a tracer
+    (a config rebuilt inside ``jit`` or ``vmap``, checked where it was made) or anything else JAX may
+    put in a leaf's place."""
+    if value is None or isinstance(value, jax.core.Tracer):
+        return None
+    try:
+        return np.asarray(value, np.float64)
+    except (TypeError, ValueError):
+        return None
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -45,13 +61,18 @@ class ReflexConfig:
         it (the negative information the paper asks for; ``False`` gives the paper's bare average).
     Traced:
       inhibition: gain of every inhibitory field relative to the excitatory ones (per unit area).
-      temperature: the soft winner-take-all's temperature, relative to the strongest region.
+      temperature: the soft winner-take-all's temperature, relative to the strongest region; 0 gives
+        the hard winner-take-all (equal shares among tied regions).
       bias_turn: awkwardness cost of turning the hand half a circle from the start pose.
       bias_reach: awkwardness cost of moving the palm across the whole retina.
       clearance: how far the fingers open beyond the object's estimated width, on each side.
       min_strength: class c excitation below which nothing counts as graspable (``valid=False``).
       start_pose: the hand's resting ``(x, y, theta)`` in retina units and radians; ``None`` means
         CONVENTIONS.md's default for whatever retina it meets, ``(W, H / 2, pi)``.
+
+    Concrete traced values are checked at construction (``ValueError``): the gains finite and
+    non-negative, ``start_pose`` one finite pose of shape ``(3,)``. Values that are tracers (a config
+    built inside ``jit`` or ``vmap``) pass unchecked.
     """
 
     hand: Hand = dataclasses.field(default=HAND, metadata=dict(static=True))
@@ -77,10 +98,14 @@ class ReflexConfig:
             raise ValueError("n_openings must be >= 1 and region_size a positive odd number")
         if not 1 <= self.region_orients <= self.n_orient or self.region_orients % 2 == 0 and self.region_orients != self.n_orient:
             raise ValueError("region_orients must be odd and at most n_orient (or equal to n_orient)")
-        if self.start_pose is not None and not isinstance(self.start_pose, jax.core.Tracer):
-            sp = jnp.asarray(self.start_pose)
-            if sp.shape[-1:] != (3,):
-                raise ValueError(f"start_pose is (x, y, theta), got shape {sp.shape}")
+        for name, lowest in _DOMAINS.items():
+            v = _concrete(getattr(self, name))
+            if v is not None and not (np.all(np.isfinite(v)) and np.all(v >= lowest)):
+                raise ValueError(f"ReflexConfig.{name} must be finite and >= {lowest}, got {getattr(self, name)!r}")
+        sp = _concrete(self.start_pose)
+        if sp is not None and (sp.shape != (3,) or not np.all(np.isfinite(sp))):
+            raise ValueError(f"start_pose is one finite (x, y, theta), shape (3,), got shape {sp.shape}: a sweep "
+                             "over start poses replaces it inside the vmap (config.replace(start_pose=p))")
 
     @property
     def max_opening(self) -> float:

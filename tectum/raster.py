@@ -20,7 +20,7 @@ from typing import Sequence
 
 import numpy as np
 
-__all__ = ["rasterise", "check_polygon", "polygon_area"]
+__all__ = ["rasterise", "check_polygon", "polygon_area", "clip_to_box"]
 
 _ROUND_OFF = 1e-9  # areas (in squares) below this are float64 cancellation, not coverage
 
@@ -103,6 +103,31 @@ def _quadrant_area(v: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
     return -np.einsum("e,ecr->rc", sign, integral)
 
 
+def clip_to_box(v: np.ndarray, x0: float, x1: float, y0: float, y1: float) -> np.ndarray:
+    """Polygon ``v [n, 2]`` (CCW) clipped to the box ``[x0, x1] x [y0, y1]`` (Sutherland-Hodgman): the
+    same area inside the box, vertices within it. For a non-convex polygon the result may run along the
+    box's edges both ways (zero-width bridges), which adds no area. ``[0, 2]`` if nothing is inside."""
+    for axis, bound, keep_below in ((0, x0, False), (0, x1, True), (1, y0, False), (1, y1, True)):
+        if len(v) == 0:
+            break
+        inside = v[:, axis] <= bound if keep_below else v[:, axis] >= bound
+        if inside.all():
+            continue
+        nxt = np.roll(v, -1, axis=0)
+        nxt_in = np.roll(inside, -1)
+        out = []
+        for p, q, p_in, q_in in zip(v, nxt, inside, nxt_in):
+            if p_in:
+                out.append(p)
+            if p_in != q_in:
+                t = (bound - p[axis]) / (q[axis] - p[axis])
+                cut = p + t * (q - p)
+                cut[axis] = bound  # exactly on the edge, whatever the rounding of t
+                out.append(cut)
+        v = np.array(out, dtype=np.float64).reshape(-1, 2)
+    return v
+
+
 def rasterise(polygons: Sequence, shape: tuple[int, int] = (50, 50), origin=(0.0, 0.0),
               cell: float = 1.0, check: bool = True) -> np.ndarray:
     """Area of each retina square covered by ``polygons``.
@@ -120,6 +145,9 @@ def rasterise(polygons: Sequence, shape: tuple[int, int] = (50, 50), origin=(0.0
 
     Raises:
       ValueError: a bad polygon, or polygons that overlap (coverage above one somewhere).
+
+    Polygons are clipped to the grid before their areas are taken, so vertices far beyond it (1e12)
+    cost no precision.
     """
     if isinstance(polygons, np.ndarray) and polygons.ndim == 2:
         polygons = [polygons]
@@ -129,6 +157,11 @@ def rasterise(polygons: Sequence, shape: tuple[int, int] = (50, 50), origin=(0.0
     total = np.zeros((h, w))
     for poly in polygons:
         v = check_polygon(poly) if check else np.asarray(poly, dtype=np.float64)
+        # Clip to the grid (a square's margin) first: the corner differences of the quadrant areas
+        # cancel catastrophically for vertices far away (1e8 gave overlaps, 1e12 an empty retina).
+        v = clip_to_box(v, xs[0] - cell, xs[-1] + cell, ys[0] - cell, ys[-1] + cell)
+        if len(v) < 3:
+            continue
         q = _quadrant_area(v, xs, ys)
         total += (q[1:, 1:] - q[1:, :-1] - q[:-1, 1:] + q[:-1, :-1]) / (cell * cell)
     if np.any(total > 1.0 + 1e-6):

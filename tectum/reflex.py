@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from tectum import _lanes
+from tectum._numerics import RANGE_TOL
 from tectum.concurrence import concurrence, finger_room
 from tectum.config import ReflexConfig
 from tectum.detectors import tongue_and_bound
@@ -29,7 +30,7 @@ from tectum.motor import GraspCommand, motor_command
 from tectum.select import select
 
 __all__ = ["Sheets", "Stages", "SHEETS", "LANES", "stages", "reflex", "sheets", "batched_reflex",
-           "check_retina", "validate", "LANE_CHUNK"]
+           "check_retina", "validate", "LANE_CHUNK", "RANGE_TOL"]
 
 
 class Sheets(NamedTuple):
@@ -85,11 +86,12 @@ def stages(retina: jax.Array, config: ReflexConfig, layout: Stages = SHEETS):
     Returns:
       ``(maps, command)``: ``maps = (a, b, c, left, right, regions, winner, membership)`` in the
       layout's form, and the ``GraspCommand`` (leaves ``[*lanes]``), valid only where the retina was
-      finite, the motor stage's footprint check passed and the chosen region fired above
-      ``config.min_strength``.
+      a retina (every value finite and in [0, 1], up to ``RANGE_TOL``), the motor stage's footprint
+      check passed and the chosen region fired above ``config.min_strength``. A retina that is not
+      is read as empty.
     """
-    finite = jnp.all(jnp.isfinite(retina), axis=(0, 1))
-    clean = jnp.where(finite, retina, 0.0)
+    readable = jnp.all(jnp.isfinite(retina) & (retina >= -RANGE_TOL) & (retina <= 1.0 + RANGE_TOL), axis=(0, 1))
+    clean = jnp.where(readable, retina, 0.0)
     with jax.named_scope("detectors"):
         a, b = layout.detectors(clean, config)
     with jax.named_scope("concurrence"):
@@ -98,7 +100,7 @@ def stages(retina: jax.Array, config: ReflexConfig, layout: Stages = SHEETS):
         regions, winner, membership, strength = layout.select(c, config)
     with jax.named_scope("motor_command"):
         cmd = layout.motor(clean, c, left, right, membership, strength, config)
-    cmd = cmd._replace(valid=finite & cmd.valid & (strength > config.min_strength))
+    cmd = cmd._replace(valid=readable & cmd.valid & (strength > config.min_strength))
     return (a, b, c, left, right, regions, winner, membership), cmd
 
 
@@ -172,9 +174,10 @@ def reflex(retina: jax.Array, config: ReflexConfig = ReflexConfig()) -> GraspCom
       config: ``ReflexConfig``.
     Returns:
       ``GraspCommand`` whose leaves have the retina's leading shape: palm ``x, y`` (retina units),
-      ``theta`` (radians), ``width`` (retina units), ``strength`` and ``valid``. ``valid`` is False
-      where nothing graspable is excited or the retina holds a non-finite value (then the other
-      fields are meaningless). Differentiable in the retina; ``jax.jit``-compiled.
+      ``theta`` (radians), ``width`` (retina units), ``strength`` and ``valid``. ``valid`` is False where nothing graspable is excited, or the retina is not darkness
+      proportions: a non-finite value, or one outside [0, 1] (a uint8 picture passed as 0 / 255 is
+      declined, not read; ``validate`` names the bad cells eagerly). Then the other fields are
+      meaningless. Differentiable in the retina; ``jax.jit``-compiled.
     Raises:
       ValueError, TypeError: at trace time, for a retina of the wrong rank or dtype.
     """

@@ -43,7 +43,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from tectum._numerics import EPS, openings
+from tectum._numerics import EPS, RANGE_TOL, openings
 from tectum.config import ReflexConfig
 from tectum.detectors import kernels
 from tectum.hand import FINGER_TOL, HAND, INNER_MIN, PALM_TOL, SLOT_MIN, Hand, as_hand
@@ -351,12 +351,12 @@ def _retina(retina) -> np.ndarray:
 def sheets(retina: np.ndarray, config: ReflexConfig = ReflexConfig()) -> SerialSheets:
     """Every list of the serial reflex (see ``SerialSheets``) for one retina ``[H, W]``.
 
-    A retina holding a non-finite value is treated as ``tectum.reflex`` treats it: as empty, with
-    ``valid=False``.
+    A retina holding a non-finite value or one outside [0, 1] is treated as ``tectum.reflex`` treats
+    it: as empty, with ``valid=False``.
     """
     retina = _retina(retina)
     shape = retina.shape
-    if not np.isfinite(retina).all():
+    if not (np.isfinite(retina).all() and retina.min() >= -RANGE_TOL and retina.max() <= 1 + RANGE_TOL):
         empty_cells, empty_fingers = np.empty(0, CELL), np.empty(0, FINGER_CELL)
         regions, zero_regions, zero_winner, membership, strength = _select(empty_cells, config, shape)
         return SerialSheets(empty_cells, empty_cells, empty_fingers, empty_fingers, empty_cells, regions,
