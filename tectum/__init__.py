@@ -5,12 +5,48 @@ Public face: ``ReflexConfig``, ``GraspCommand``, ``reflex``, ``sheets``, ``valid
 and the submodules ``serial`` (the paper's own serial organisation), ``hand`` (the hand's geometry and
 the soundness test) and ``paper`` (the paper's scenes). ``tectum.plot`` (matplotlib drawings) and
 ``tectum.image`` (pictures to retinas) are imported on demand.
+
+The names load on first use (PEP 562), so ``import tectum`` alone, and the ``tectum`` command's
+``--help`` and ``--version``, do not import JAX.
 """
-from tectum import hand, paper, serial
-from tectum.config import ReflexConfig
-from tectum.motor import GraspCommand
-from tectum.raster import rasterise
-from tectum.reflex import Sheets, reflex, sheets, validate
+import importlib
+import sys
+import types
+
+__version__ = "0.1.0"
+
+_NAMES = {"ReflexConfig": "tectum.config", "GraspCommand": "tectum.motor", "rasterise": "tectum.raster",
+          "Sheets": "tectum.reflex", "reflex": "tectum.reflex", "sheets": "tectum.reflex",
+          "validate": "tectum.reflex"}
+_SUBMODULES = ("hand", "paper", "serial")
 
 __all__ = ["ReflexConfig", "GraspCommand", "Sheets", "reflex", "sheets", "validate", "rasterise",
-           "hand", "paper", "serial"]
+           "hand", "paper", "serial", "__version__"]
+
+
+def __getattr__(name):
+    if name in _NAMES:
+        value = getattr(importlib.import_module(_NAMES[name]), name)
+    elif name in _SUBMODULES:
+        value = importlib.import_module(f"tectum.{name}")
+    else:
+        raise AttributeError(f"module 'tectum' has no attribute {name!r}")
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))
+
+
+class _Package(types.ModuleType):
+    """Keeps ``tectum.reflex`` the function: importing the submodule ``tectum.reflex`` would otherwise
+    bind the module to that name (the eager ``from tectum.reflex import reflex`` used to rebind it)."""
+
+    def __setattr__(self, name, value):
+        if isinstance(value, types.ModuleType) and name in _NAMES:
+            return
+        super().__setattr__(name, value)
+
+
+sys.modules[__name__].__class__ = _Package

@@ -5,7 +5,9 @@ Errors a user can cause (a missing or unreadable file, an empty picture, nothing
 option) end with one line on stderr and a non-zero exit status, never a traceback:
   1  ran, but nothing graspable (grasp) / no trial succeeded (evaluate)
   2  bad input or options
-Heavy imports (jax, mujoco) happen inside the subcommands, so ``--help`` is quick.
+Heavy imports (jax, mujoco) happen inside the subcommands, after the options and output paths are
+checked, so ``--help``, ``--version`` and a bad option answer at once. Compiled programs go to JAX's
+persistent cache (``tectum.cache``), so a second ``tectum grasp`` does not recompile the reflex.
 """
 from __future__ import annotations
 
@@ -113,14 +115,15 @@ def _receptive_fields(config, out):
 
 
 def cmd_demo(args):
+    out = _writable_dir(args.out, "--out")
+    from tectum import cache
+    cache.use_compilation_cache()
     import jax
     import numpy as np
 
     import tectum
     from tectum import paper, plot
 
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     config = tectum.ReflexConfig()
     rets = np.stack([paper.retina(n) for n in _SCENES])
     t0 = time.perf_counter()
@@ -148,52 +151,136 @@ def cmd_demo(args):
 
 # --- grasp --------------------------------------------------------------------------------------------
 
+_PICTURE_SUFFIXES = {".png", ".jpg", ".jpeg", ".gif", ".tif", ".tiff", ".bmp", ".webp", ".ppm", ".pgm"}
+
+
+def _writable_dir(path, flag):
+    """Make folder ``path`` (or fail now, before any work, with a ``UserError``)."""
+    out = Path(path)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise UserError(f"{flag} {path}: cannot make the folder ({e.strerror or e})") from None
+    if not os.access(out, os.W_OK | os.X_OK):
+        raise UserError(f"{flag} {path}: the folder is not writable")
+    return out
+
+
+def _writable_file(path, flag):
+    """Check now that file ``path`` can be written (its folder exists and is writable, it is no folder)."""
+    p = Path(path)
+    if p.is_dir():
+        raise UserError(f"{flag} {path}: is a folder")
+    parent = p.parent if str(p.parent) else Path(".")
+    if not parent.is_dir():
+        raise UserError(f"{flag} {path}: no folder {parent}")
+    if not os.access(parent, os.W_OK | os.X_OK) or (p.exists() and not os.access(p, os.W_OK)):
+        raise UserError(f"{flag} {path}: not writable")
+    return p
+
+
+def _write_atomic(path, text):
+    tmp = Path(f"{path}.tmp{os.getpid()}")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def _pictures(names):
+    """The picture files named, folders expanded to the pictures they hold (sorted)."""
+    files = []
+    for name in names:
+        p = Path(name)
+        if p.is_dir():
+            inside = sorted(q for q in p.iterdir() if q.suffix.lower() in _PICTURE_SUFFIXES and q.is_file())
+            if not inside:
+                raise UserError(f"{name}: a folder with no pictures ({', '.join(sorted(_PICTURE_SUFFIXES))})")
+            files += inside
+        else:
+            files.append(p)
+    return files
+
+
+def _grasp_figure(img, retina, cmd, config, size, path):
+    import numpy as np
+
+    from tectum import plot
+
+    fig, (a0, a1) = _figure(2)
+    h, w = img.shape
+    s, (pl, pt) = img.scale, img.pad
+    a0.imshow(img.picture.preview, origin="upper", interpolation="bilinear",
+              extent=(pl / s, (w + pl) / s, size - (h + pt) / s, size - pt / s))
+    plot.frame(a0, (size, size))
+    a0.set_title(f"the picture ({img.levels.polarity} objects)", fontsize=9)
+    plot.retina(a1, retina)
+    if not img.seen.all():
+        a1.contourf(np.arange(size) + 0.5, np.arange(size) + 0.5, (~img.seen).astype(float), levels=[0.5, 1.5],
+                    colors="none", hatches=["///"])
+    a1.set_title(f"the retina, {size} x {size} (hatched: not in the picture)", fontsize=9)
+    if bool(cmd.valid):
+        for ax in (a0, a1):
+            plot.hand(ax, cmd, config)
+    fig.savefig(path, dpi=110)
+
+
 def cmd_grasp(args):
     import numpy as np
 
-    import tectum
-    from tectum import plot
     from tectum.image import load_retina
 
     if args.size < 12:
         raise UserError(f"--size must be at least 12 (the hand is 5 + 1 squares long), got {args.size}")
-    try:
-        img = load_retina(args.image, args.size, args.invert)
-        retina = tectum.validate(img.retina)
-    except ValueError as e:
-        raise UserError(str(e)) from None
-    config = tectum.ReflexConfig()
-    cmd = tectum.reflex(retina, config)
-    cmd = type(cmd)(*map(np.asarray, cmd))
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    stem = Path(args.image).stem
-    record = _command_dict(cmd)
-    x_px = float(cmd.x) * img.scale - img.pad[0]
-    y_px = (args.size - float(cmd.y)) * img.scale - img.pad[1]
-    record.update(image=str(args.image), retina_size=args.size, invert=bool(args.invert),
-                  pixels_per_unit=img.scale, palm_pixel={"column": x_px, "row": y_px})
-    (out / f"{stem}_command.json").write_text(json.dumps(record, indent=2) + "\n")
+    polarity = "light" if args.invert else args.polarity
+    files = _pictures(args.image)
+    out = _writable_dir(args.out, "--out")
+    loaded, failed = [], []
+    for f in files:
+        try:
+            loaded.append((f, load_retina(f, args.size, polarity)))
+        except ValueError as e:
+            failed.append(f)
+            print(f"tectum grasp: {f}: {e}", file=sys.stderr)
+    if not loaded:
+        return 2
+    from tectum import cache
+    cache.use_compilation_cache()
+    import tectum
 
-    fig, (a0, a1) = _figure(2)
-    h, w = img.picture.shape[:2]
-    s, (pl, pt) = img.scale, img.pad
-    a0.imshow(img.picture, origin="upper", interpolation="bilinear",
-              extent=(pl / s, (w + pl) / s, args.size - (h + pt) / s, args.size - pt / s))
-    plot.frame(a0, (args.size, args.size))
-    a0.set_title("the picture", fontsize=9)
-    plot.retina(a1, retina)
-    a1.set_title(f"the retina, {args.size} x {args.size}", fontsize=9)
-    if record["valid"]:
-        for ax in (a0, a1):
-            plot.hand(ax, cmd, config)
-    fig.savefig(out / f"{stem}_grasp.png", dpi=110)
-    if not record["valid"]:
-        raise UserError(f"nothing graspable in {args.image} (wrote {out / (stem + '_grasp.png')})", code=1)
-    print(f"x {record['x']:.2f}  y {record['y']:.2f}  theta {record['theta_deg']:.1f} deg  "
-          f"width {record['width']:.2f}  (retina units; palm at pixel column {x_px:.0f}, row {y_px:.0f})")
-    print(f"wrote {out / (stem + '_grasp.png')} and {out / (stem + '_command.json')}")
-    return 0
+    config = tectum.ReflexConfig()
+    retinas = np.stack([tectum.validate(img.retina) for _, img in loaded])
+    seen = np.stack([img.seen for _, img in loaded])
+    cmds = tectum.reflex(retinas, config)
+    cmds = type(cmds)(*map(np.asarray, cmds))
+    nothing = 0
+    for k, (f, img) in enumerate(loaded):
+        cmd = _one(cmds, k)
+        stem = f.stem if len(loaded) == 1 or len({g.stem for g, _ in loaded}) == len(loaded) else \
+            f"{f.stem}_{f.suffix.lstrip('.')}"
+        record = _command_dict(cmd)
+        x_px = float(cmd.x) * img.scale - img.pad[0]
+        y_px = (args.size - float(cmd.y)) * img.scale - img.pad[1]
+        lv = img.levels
+        record.update(image=str(f), retina_size=args.size, polarity=lv.polarity, polarity_reason=lv.reason,
+                      otsu_threshold=lv.threshold, surround_luminance=lv.surround,
+                      objects_luminance=lv.objects, warnings=list(lv.warnings), notes=list(img.picture.notes),
+                      pixels_per_unit=img.scale, palm_pixel={"column": x_px, "row": y_px},
+                      seen_fraction=float(img.seen.mean()))
+        _write_atomic(out / f"{stem}_command.json", json.dumps(record, indent=2) + "\n")
+        _grasp_figure(img, retinas[k], cmd, config, args.size, out / f"{stem}_grasp.png")
+        for line in img.picture.notes + lv.warnings:
+            print(f"tectum grasp: {f}: note: {line}", file=sys.stderr)
+        head = f"{f}: {lv.polarity} objects ({lv.reason})"
+        if not record["valid"]:
+            nothing += 1
+            other = {"dark": "light", "light": "dark"}.get(lv.polarity)
+            hint = f"; try --polarity {other}?" if polarity == "auto" and other and lv.warnings else ""
+            print(f"tectum grasp: {f}: nothing graspable inside the picture{hint} "
+                  f"(wrote {out / (stem + '_grasp.png')})", file=sys.stderr)
+            continue
+        print(f"{head}\n  x {record['x']:.2f}  y {record['y']:.2f}  theta {record['theta_deg']:.1f} deg  "
+              f"width {record['width']:.2f}  (retina units; palm at pixel column {x_px:.0f}, row {y_px:.0f})"
+              f"\n  wrote {out / (stem + '_grasp.png')} and {out / (stem + '_command.json')}")
+    return 2 if failed else (1 if nothing else 0)
 
 
 # --- evaluate -----------------------------------------------------------------------------------------
@@ -218,65 +305,85 @@ class _Progress:
         sys.stderr.flush()
 
 
-def cmd_evaluate(args):
+def resolve_engine(engine: str) -> str:
+    """``"auto"``: native MuJoCo on a CPU (faster there, and the referee), MJX on an accelerator."""
+    if engine != "auto":
+        return engine
     import jax
+
+    return "native" if jax.default_backend() == "cpu" else "mjx"
+
+
+def cmd_evaluate(args):
     import numpy as np
 
-    import tectum
+    from tectum import cache
+
+    if args.n < 1 or args.batch < 1:
+        raise UserError("--n and --batch must be positive")
+    if args.json:
+        _writable_file(args.json, "--json")
+    if args.save_failures:
+        _writable_dir(args.save_failures, "--save-failures")
     from tectum.sim import scenes
-    from tectum.sim.trials import TrialConfig, grasp_trials
 
     fams = args.families or list(scenes.FAMILIES)
     unknown = [f for f in fams if f not in scenes.FAMILIES]
     if unknown:
         raise UserError(f"unknown families {unknown}; choose from {', '.join(scenes.FAMILIES)}")
-    if args.n < 1 or args.batch < 1:
-        raise UserError("--n and --batch must be positive")
-    # MJX compiles one program per batch shape (15-25 s); a persistent cache makes reruns quick
-    jax.config.update("jax_compilation_cache_dir", os.path.expanduser("~/.cache/tectum-jax"))
+    cache.use_compilation_cache()  # MJX compiles one program per batch shape (15-25 s)
+    import jax
+
+    import tectum
+    from tectum.sim.trials import TrialConfig, grasp_trials
+
+    engine = resolve_engine(args.engine)
     config = TrialConfig()
     sc = [s for i, f in enumerate(fams) for s in scenes.generate(f, args.n, seed=args.seed + i)]
     cmd = tectum.reflex(np.stack([s.retina for s in sc]).astype(np.float32))
-    cmd = type(cmd)(*map(np.asarray, cmd))
-    rows = np.stack([cmd.x, cmd.y, cmd.theta, cmd.width], 1).astype(np.float64)
+    cmd = jax.tree_util.tree_map(np.asarray, cmd)
     objs = [s.polygons for s in sc]
     n, batch = len(sc), min(args.batch, len(sc))
     success = np.zeros(n, bool)
     attempted = np.zeros(n, bool)
-    bar = _Progress(n, f"trials ({args.engine})")
+    bar = _Progress(n, f"trials ({engine})")
     for s in range(0, n, batch):
         idx = np.arange(s, s + batch) % n  # the last chunk wraps round: one batch shape, one compile
-        r = grasp_trials([objs[i] for i in idx], rows[idx], config, engine=args.engine)
+        # the GraspCommand itself, so that a declined command (valid=False) is never attempted
+        r = grasp_trials([objs[i] for i in idx], jax.tree_util.tree_map(lambda v: v[idx], cmd), config,
+                         engine=engine)
         take = idx[: min(batch, n - s)]
         success[take] = r.success[: len(take)]
-        attempted[take] = r.attempted[: len(take)] & cmd.valid[take]
+        attempted[take] = r.attempted[: len(take)]
         bar.update(len(take))
+    if np.any(success & ~cmd.valid) or np.any(attempted & ~cmd.valid):
+        raise RuntimeError("a declined command was attempted: the trials ignored GraspCommand.valid")
     fam = np.array([s.family for s in sc])
     summary = {}
-    print(f"\n{'family':12} {'trials':>6} {'valid':>6} {'success':>8}")
+    print(f"\nengine {engine}\n{'family':12} {'trials':>6} {'valid':>6} {'success':>8}")
     for f in fams + ["all"]:
         m = np.ones(n, bool) if f == "all" else fam == f
-        summary[f] = {"trials": int(m.sum()), "valid": float(attempted[m].mean()),
-                      "success": float(success[m].mean())}
+        summary[f] = {"trials": int(m.sum()), "valid": float(cmd.valid[m].mean()),
+                      "attempted": float(attempted[m].mean()), "success": float(success[m].mean())}
         if f == "all":
             print("-" * 35)
-        print(f"{f:12} {m.sum():6d} {attempted[m].mean():6.0%} {success[m].mean():8.1%}")
+        print(f"{f:12} {m.sum():6d} {cmd.valid[m].mean():6.0%} {success[m].mean():8.1%}")
     if args.json:
-        Path(args.json).write_text(json.dumps({"engine": args.engine, "n": args.n, "seed": args.seed,
-                                               "families": summary}, indent=2) + "\n")
+        _write_atomic(args.json, json.dumps({"engine": engine, "engine_asked": args.engine, "n": args.n,
+                                             "seed": args.seed, "tectum": tectum.__version__,
+                                             "families": summary}, indent=2) + "\n")
     if args.save_failures:
-        _save_failures(args, sc, rows, cmd, success, config)
+        _save_failures(args, sc, cmd, success, config)
     return 0 if success.any() else 1
 
 
-def _save_failures(args, sc, rows, cmd, success, config):
+def _save_failures(args, sc, cmd, success, config):
     import numpy as np
 
     from tectum.sim import render
     from tectum import plot
 
     out = Path(args.save_failures)
-    out.mkdir(parents=True, exist_ok=True)
     failed = np.flatnonzero(~success)[: args.max_failures]
     bar = _Progress(len(failed), "rendering failures")
     for i in failed:
@@ -290,7 +397,8 @@ def _save_failures(args, sc, rows, cmd, success, config):
                                                   else "no valid command"), fontsize=9)
         fig.savefig(f"{stem}_retina.png", dpi=90)
         if bool(one.valid):
-            render.save(sc[i].polygons, rows[i], stem, config)
+            render.save(sc[i].polygons, [float(one.x), float(one.y), float(one.theta), float(one.width)],
+                        stem, config)
         bar.update(1)
     print(f"saved {len(failed)} failure(s) to {out}/ (retina with the command; frames and GIF of the "
           f"trial replayed in native MuJoCo)")
@@ -298,10 +406,17 @@ def _save_failures(args, sc, rows, cmd, success, config):
 
 # --- main ---------------------------------------------------------------------------------------------
 
+def _version():
+    import tectum  # its __init__ imports nothing heavy
+
+    return tectum.__version__
+
+
 def _parser():
     p = argparse.ArgumentParser(
         prog="tectum", description="A visual grasp reflex after R. L. Didday: the paper's figures, "
         "grasp commands from pictures, and grasp trials in MuJoCo.")
+    p.add_argument("--version", action="version", version=f"tectum {_version()}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
     d = sub.add_parser("demo", help="the paper's scenes (Figs. 2-6): PNG figures and each command",
@@ -313,17 +428,23 @@ def _parser():
     d.add_argument("--out", default="demo", help="folder for the PNGs and commands.json (default: ./demo)")
     d.set_defaults(run=cmd_demo)
 
-    g = sub.add_parser("grasp", help="a grasp command from a top-down picture (PNG or JPEG)",
-                       description="Read a top-down picture of dark objects on a light surround, "
-                       "make a size x size retina of it (levels set from the picture's border, padded "
-                       "with surround to a square, never cropped, then exact area averaging), run the "
-                       "reflex, and write IMAGE_grasp.png (the hand over the picture and the retina) "
-                       "and IMAGE_command.json. Exit status 1 when nothing is graspable, 2 when the "
-                       "picture cannot be read or is empty.")
-    g.add_argument("image", metavar="IMAGE", help="picture file (PNG, JPEG, anything Pillow reads)")
+    g = sub.add_parser("grasp", help="grasp commands from top-down pictures (PNG, JPEG, ...)",
+                       description="Read top-down pictures of objects on a plain surround, make a "
+                       "size x size retina of each (Otsu's threshold sets the levels; the surround is "
+                       "the class that covers the picture's border; centred in a square, never cropped, "
+                       "exact area averaging), run the reflex on all of them in one batch, and write "
+                       "STEM_grasp.png (the hand over the picture and the retina) and STEM_command.json "
+                       "for each. The hand stays inside the picture: what lies outside it is unknown. "
+                       "Exit status 1 when a picture holds nothing graspable, 2 when one cannot be read "
+                       "or is empty.")
+    g.add_argument("image", metavar="IMAGE", nargs="+", help="picture files (anything Pillow reads) or "
+                   "folders of them")
     g.add_argument("--size", type=int, default=50, help="retina squares a side (default 50, the "
                    "paper's); one square is one hand unit, the fingers are 5 long and up to 5 apart")
-    g.add_argument("--invert", action="store_true", help="light objects on a dark surround")
+    g.add_argument("--polarity", choices=("auto", "dark", "light"), default="auto",
+                   help="dark objects on a light surround, light on dark, or auto (default): the "
+                   "surround is the class of Otsu's threshold that covers most of the border")
+    g.add_argument("--invert", action="store_true", help="the same as --polarity light")
     g.add_argument("--out", default=".", help="folder for the outputs (default: current folder)")
     g.set_defaults(run=cmd_grasp)
 
@@ -336,8 +457,9 @@ def _parser():
     e.add_argument("--families", nargs="+", metavar="FAMILY",
                    help="families to run (default: all): bar ellipse pointed_bar L T cross small_blob "
                    "lobed_blob lumpy too_wide two three")
-    e.add_argument("--engine", choices=("mjx", "native"), default="mjx",
-                   help="mjx: one compiled batch (default); native: C MuJoCo rollouts (faster on a CPU)")
+    e.add_argument("--engine", choices=("auto", "mjx", "native"), default="auto",
+                   help="auto (default): native on a CPU, MJX on an accelerator; mjx: one compiled "
+                   "batch; native: C MuJoCo rollouts (faster on a CPU, and the referee)")
     e.add_argument("--batch", type=int, default=64, help="trials per simulated batch (default 64)")
     e.add_argument("--seed", type=int, default=0, help="scene seed (default 0)")
     e.add_argument("--json", metavar="PATH", help="also write the summary as JSON")

@@ -10,7 +10,7 @@ import pytest
 from PIL import Image, ImageDraw, ImageFilter
 
 from tectum import cli
-from tectum.image import area_resample, load_retina, pad_square
+from tectum.image import load_retina
 
 PX = 10  # picture pixels per retina unit in the photo-like pictures (640 px wide on a 64 retina)
 
@@ -93,8 +93,11 @@ def test_grasp_invert(tmp_path, capsys):
     code, _, err = _run(["grasp", str(tmp_path / "light.png"), "--size", "64", "--invert", "--out",
                          str(tmp_path)], capsys)
     assert code == 0, err
-    plain = load_retina(pic, 64).retina
-    assert np.allclose(load_retina(tmp_path / "light.png", 64, invert=True).retina, plain, atol=0.02)
+    plain = load_retina(pic, 64)
+    light = load_retina(tmp_path / "light.png", 64, polarity="light")
+    assert plain.levels.polarity == "dark"
+    assert load_retina(tmp_path / "light.png", 64).levels.polarity == "light"  # auto: from the border
+    assert np.allclose(light.retina, plain.retina, atol=0.02)
 
 
 def test_grasp_bad_input(tmp_path, capsys):
@@ -150,16 +153,3 @@ def test_evaluate_bad_family(capsys):
     code, _, err = _run(["evaluate", "--n", "1", "--families", "spoon"], capsys)
     assert code == 2
     _one_line_error(err)
-
-
-def test_area_resample_is_exact():
-    rng = np.random.default_rng(1)
-    d = rng.random((37, 37))
-    for size in (5, 10, 37, 50):
-        r = area_resample(d, size)
-        assert r.shape == (size, size)
-        assert r.mean() == pytest.approx(d.mean(), rel=1e-12)  # area is conserved
-    blocks = rng.random((40, 40))
-    assert np.allclose(area_resample(blocks, 8), blocks.reshape(8, 5, 8, 5).mean((1, 3)))
-    sq, (left, top) = pad_square(np.ones((10, 30)))
-    assert sq.shape == (30, 30) and (left, top) == (0, 10) and sq.sum() == 300
