@@ -214,7 +214,7 @@ def levels(picture: Picture, polarity: str = "auto") -> Levels:
     lo_n, hi_n = hist[:t + 1].sum(), hist[t + 1:].sum()
     mean_lo = float((hist[:t + 1] * v[:t + 1]).sum() / max(lo_n, 1)) / top
     mean_hi = float((hist[t + 1:] * v[t + 1:]).sum() / max(hi_n, 1)) / top
-    if hi_n == 0 or mean_hi - mean_lo < MIN_CONTRAST:
+    if lo_n == 0 or hi_n == 0 or mean_hi - mean_lo < MIN_CONTRAST:
         raise ValueError(f"empty image: no two levels of luminance differ by {MIN_CONTRAST:g} (Otsu's "
                          f"classes at {mean_lo:.2f} and {mean_hi:.2f})")
     border = _border(codes)

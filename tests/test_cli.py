@@ -149,6 +149,101 @@ def test_evaluate_native_with_failures(tmp_path, capsys):
     assert len(list((tmp_path / "f").glob("*_retina.png"))) == failures
 
 
+def test_evaluate_never_attempts_a_declined_command(tmp_path, capsys, monkeypatch):
+    """The reflex's commands on bars, every one declined: nothing is attempted, nothing succeeds (the
+    trials once got bare rows and grasped anyway)."""
+    import tectum
+
+    real = tectum.reflex
+    monkeypatch.setattr(tectum, "reflex", lambda r, *a, **k: real(r, *a, **k)._replace(valid=np.zeros(len(r), bool)))
+    summary = tmp_path / "s.json"
+    code, _, err = _run(["evaluate", "--n", "2", "--families", "bar", "--engine", "native", "--json",
+                         str(summary)], capsys)
+    res = json.loads(summary.read_text())["families"]["all"]
+    assert code == 1, err
+    assert res["valid"] == 0 and res["attempted"] == 0 and res["success"] == 0
+    monkeypatch.setattr(tectum, "reflex", real)
+    code, _, err = _run(["evaluate", "--n", "2", "--families", "bar", "--engine", "native", "--json",
+                         str(summary)], capsys)
+    res = json.loads(summary.read_text())["families"]["all"]
+    assert code == 0 and res["valid"] == 1 and res["success"] == 1  # the same bars, not declined
+
+
+def test_auto_engine(monkeypatch):
+    import jax
+
+    assert cli.resolve_engine("auto") == ("native" if jax.default_backend() == "cpu" else "mjx")
+    monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
+    assert cli.resolve_engine("auto") == "mjx"
+    monkeypatch.setattr(jax, "default_backend", lambda: "cpu")
+    assert cli.resolve_engine("auto") == "native"
+    assert cli.resolve_engine("mjx") == "mjx"
+
+
+@pytest.mark.slow
+def test_evaluate_mjx_success_within_valid(tmp_path, capsys):
+    summary = tmp_path / "s.json"
+    code, _, err = _run(["evaluate", "--n", "2", "--families", "bar", "too_wide", "--engine", "mjx",
+                         "--batch", "4", "--json", str(summary)], capsys)
+    res = json.loads(summary.read_text())
+    assert res["engine"] == "mjx"
+    for f in res["families"].values():
+        assert f["success"] <= f["attempted"] <= f["valid"]
+    assert res["families"]["too_wide"]["success"] == 0
+
+
+def test_unusable_outputs_are_refused_before_any_work(tmp_path, capsys):
+    (tmp_path / "file").write_text("")
+    for argv, words in [(["evaluate", "--n", "1", "--json", str(tmp_path / "no" / "s.json")], "--json"),
+                        (["evaluate", "--n", "1", "--json", str(tmp_path)], "is a folder"),
+                        (["evaluate", "--n", "1", "--save-failures", str(tmp_path / "file")], "--save-failures"),
+                        (["grasp", str(tmp_path / "any.png"), "--out", str(tmp_path / "file")], "--out"),
+                        (["demo", "--out", str(tmp_path / "file" / "x")], "--out")]:
+        code, out, err = _run(argv, capsys)
+        assert code == 2, err
+        _one_line_error(err)
+        assert words in err and "trials" not in err and not out
+
+
+def test_grasp_several_pictures_and_a_folder(tmp_path, capsys):
+    pics = tmp_path / "pics"
+    pics.mkdir()
+    _photo(pics / "one.png", [BAR])
+    _photo(pics / "two.png", [BAR], seed=3)
+    (pics / "notes.txt").write_text("not a picture")
+    code, out, err = _run(["grasp", str(pics), "--size", "64", "--out", str(tmp_path / "o")], capsys)
+    assert code == 0, err
+    assert {p.name for p in (tmp_path / "o").glob("*.json")} == {"one_command.json", "two_command.json"}
+    for name in ("one", "two"):
+        rec = json.loads((tmp_path / "o" / f"{name}_command.json").read_text())
+        assert rec["valid"] and rec["polarity"] == "dark" and "border" in rec["polarity_reason"]
+    # one bad picture among good ones: reported on its own line, the others still done
+    (pics / "junk.png").write_bytes(b"junk")
+    code, out, err = _run(["grasp", str(pics / "junk.png"), str(pics / "one.png"), "--size", "64",
+                           "--out", str(tmp_path / "o2")], capsys)
+    assert code == 2 and "junk.png" in err and "cannot read" in err
+    assert (tmp_path / "o2" / "one_command.json").exists()
+
+
+def test_no_hint_to_invert_when_the_polarity_was_given(tmp_path, capsys):
+    disc = _photo(tmp_path / "disc.png", [("ellipse", [100, 50, 400, 350])])
+    for flags in (["--invert"], ["--polarity", "dark"]):
+        code, _, err = _run(["grasp", str(disc), "--size", "64", "--out", str(tmp_path), *flags], capsys)
+        assert code in (1, 2) and "try --" not in err
+
+
+def test_help_and_version_import_no_jax():
+    code = ("import sys\nfrom tectum import cli\nfor argv in (['--help'], ['--version'], ['grasp', '--help']):\n"
+            "    try:\n        cli.main(argv)\n    except SystemExit as e:\n        assert e.code == 0\n"
+            "print('JAX' if 'jax' in sys.modules else 'NO JAX')")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip().endswith("NO JAX")
+    import tectum
+
+    assert f"tectum {tectum.__version__}" in r.stdout
+
+
 def test_evaluate_bad_family(capsys):
     code, _, err = _run(["evaluate", "--n", "1", "--families", "spoon"], capsys)
     assert code == 2
