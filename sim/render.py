@@ -4,18 +4,14 @@ The trial is replayed in native MuJoCo on the same model and controls as ``sim.g
 referee engine; MJX agrees with it on 95-98% of trials, sim/trials.py), recording every state, and
 drawn by ``mujoco.Renderer``.
 
-Headless rendering. On Linux with no display (``DISPLAY`` and ``WAYLAND_DISPLAY`` unset) and no
-``MUJOCO_GL`` chosen by the user, rendering uses EGL, which Mesa serves without a GPU or a screen
-(surfaceless platform, llvmpipe software rasteriser). Debian/Ubuntu packages: ``libegl1
-libegl-mesa0 libgl1-mesa-dri libopengl0`` (``.ci/run`` installs them). ``MUJOCO_GL`` is read when
-``mujoco`` is first imported, which ``sim`` does before this module runs, so ``_headless_gl`` points
-MuJoCo's context class at EGL itself; an explicit ``MUJOCO_GL`` (``egl``, ``osmesa``, ``glfw``) is
-always respected.
+Headless rendering: EGL, chosen by ``MUJOCO_GL=egl``, which ``tectum.sim`` sets before MuJoCo is first
+imported when there is no display and the user chose no backend (see ``tectum.sim``). Mesa serves EGL
+without a GPU or a screen (surfaceless platform, llvmpipe software rasteriser); Debian/Ubuntu packages:
+``libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0`` (``setup.sh`` installs them).
 """
 from __future__ import annotations
 
 import os
-import platform
 from pathlib import Path
 from typing import NamedTuple
 
@@ -33,21 +29,14 @@ _HAND_RGBA = (0.95, 0.55, 0.15, 1.0)
 _OBJECT_RGBA = ((0.75, 0.15, 0.15, 1.0), (0.15, 0.35, 0.75, 1.0), (0.2, 0.6, 0.25, 1.0))
 
 
-def _headless_gl():
-    """Make ``mujoco.Renderer`` use EGL when there is no display and the user chose no backend."""
-    if os.environ.get("MUJOCO_GL") or platform.system() != "Linux":
-        return
-    if os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"):
-        return
-    os.environ["MUJOCO_GL"] = "egl"
-    from mujoco.rendering.classic import gl_context
-
+def _renderer(model, height, width):
     try:
-        from mujoco.egl import GLContext
-    except ImportError as e:  # PyOpenGL already bound to another platform, or no libEGL
-        raise RuntimeError("headless rendering needs EGL (apt-get install libegl1 libegl-mesa0 "
-                           f"libgl1-mesa-dri libopengl0), or set MUJOCO_GL=osmesa: {e}") from None
-    gl_context.GLContext = GLContext
+        return mujoco.Renderer(model, height, width)
+    except Exception as e:  # no GL context: MuJoCo raises several types here, all of them a setup fault
+        raise RuntimeError(f"cannot render (MUJOCO_GL={os.environ.get('MUJOCO_GL')!r}): with no display, "
+                           "set MUJOCO_GL=egl before mujoco is first imported (importing tectum.sim first does "
+                           "it) and install EGL (apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri "
+                           f"libopengl0), or MUJOCO_GL=osmesa: {type(e).__name__}: {e}") from None
 
 
 class Trajectory(NamedTuple):
@@ -131,7 +120,6 @@ def render(traj: Trajectory, steps=None, width: int = 320, height: int = 240, di
            elevation: float = -30.0) -> np.ndarray:
     """Frames ``[n, height, width, 3]`` (uint8) of ``traj`` at ``steps`` (default: every 4th step and
     the last), from a camera looking at the objects obliquely to the hand's approach."""
-    _headless_gl()
     model = traj.model
     _colour(model, len(traj.objects))
     model.vis.headlight.ambient[:] = 0.45  # the model has no lights of its own
@@ -140,7 +128,7 @@ def render(traj: Trajectory, steps=None, width: int = 320, height: int = 240, di
         steps = list(range(0, len(traj.qpos), 4)) + ([len(traj.qpos) - 1] if (len(traj.qpos) - 1) % 4 else [])
     data = mujoco.MjData(model)
     cam = _camera(traj, distance, elevation)
-    renderer = mujoco.Renderer(model, height, width)
+    renderer = _renderer(model, height, width)
     try:
         out = []
         for t in steps:

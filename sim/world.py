@@ -191,7 +191,9 @@ def prism_inertia(polygon, height: float, density: float):
 # --- the model --------------------------------------------------------------------------------------
 
 def _quat_z(angle):
-    return [math.cos(angle / 2), 0.0, 0.0, math.sin(angle / 2)]
+    q = np.zeros(4)
+    mujoco.mju_axisAngle2Quat(q, np.array([0.0, 0.0, 1.0]), angle)
+    return q
 
 
 def _contact(geom, bits, friction=None):
