@@ -249,7 +249,7 @@ def cmd_grasp(args):
     config = tectum.ReflexConfig()
     retinas = np.stack([tectum.validate(img.retina) for _, img in loaded])
     seen = np.stack([img.seen for _, img in loaded])
-    cmds = tectum.reflex(retinas, config)
+    cmds = tectum.reflex(retinas, config, seen=seen)  # the padding is unseen: the hand stays in the picture
     cmds = type(cmds)(*map(np.asarray, cmds))
     nothing = 0
     for k, (f, img) in enumerate(loaded):

@@ -25,7 +25,7 @@ import numpy as np
 from tectum.raster import rasterise
 
 __all__ = ["clear", "parts", "rect_polygon", "field_kernel", "footprint", "sound", "Footprint",
-           "FINGER_TOL", "PALM_TOL", "SLOT_MIN", "INNER_MIN"]
+           "FINGER_TOL", "PALM_TOL", "SLOT_MIN", "INNER_MIN", "UNSEEN_TOL"]
 
 # Soundness tolerances, in retina squares of dark area. "Nearly empty": a finger or the palm may
 # brush at most a quarter square (5% of a default finger); the slot must hold at least one square of
@@ -34,6 +34,10 @@ FINGER_TOL = 0.25
 PALM_TOL = 0.25
 SLOT_MIN = 1.0
 INNER_MIN = 0.5
+# What the retina does not show is unknown, not empty (CONVENTIONS.md): the fingers and the palm
+# together may reach at most a quarter square onto unseen squares (outside the retina, or where
+# ``seen`` is False), a graze of the quadrature at the retina's edge, no more.
+UNSEEN_TOL = 0.25
 
 
 def parts(width: float, length: float, fw: float) -> dict[str, tuple[float, float, float, float]]:
@@ -77,25 +81,29 @@ def field_kernel(theta: float, rect: tuple, radius: int, anchor_s: float = 0.0) 
 
 
 class Footprint(NamedTuple):
-    """Dark area (retina squares) under each part of the hand at a command; leaves shaped like the
+    """Dark area (retina squares) under each part of the hand at a command, counted on seen squares
+    only; ``unseen``: the area of both fingers and the palm on unseen squares. Leaves shaped like the
     command's batch."""
     slot: jnp.ndarray
     inner: jnp.ndarray
     left: jnp.ndarray
     right: jnp.ndarray
     palm: jnp.ndarray
+    unseen: jnp.ndarray = 0.0
 
 
 _SUB = 8  # quadrature points per unit length
 
 
 def footprint(retina, command, max_opening: float = 5.0, finger_length: float = 5.0,
-              finger_width: float = 1.0) -> Footprint:
-    """Dark area under the slot, its inner half, both fingers and the palm for one command.
+              finger_width: float = 1.0, seen=None) -> Footprint:
+    """Dark area under the slot, its inner half, both fingers and the palm for one command, and the
+    area of the fingers and palm on squares the retina did not see.
 
     Args:
       retina: ``[H, W]`` darkness proportions.
       command: anything with ``x, y, theta, width`` scalars (a ``GraspCommand``) in retina units.
+      seen: ``[H, W]`` bool, the squares the retina saw (default: all); outside the retina is unseen.
     Returns:
       ``Footprint`` of scalars, in retina squares. Quadrature: ``_SUB`` points per unit along each
       side of every part (exact up to the parts' edges, error below 1/_SUB of the perimeter).
@@ -108,6 +116,7 @@ def footprint(retina, command, max_opening: float = 5.0, finger_length: float = 
 
     def overlap(s0, s1, t0, t1, ns, nt):
         # ns x nt midpoints of the rectangle; the rectangle's size may be traced (t depends on width).
+        # Returns (dark area on seen squares, area on unseen squares).
         fs = (jnp.arange(ns) + 0.5) / ns
         ft = (jnp.arange(nt) + 0.5) / nt
         ss = s0 + (s1 - s0) * fs[:, None]
@@ -116,42 +125,50 @@ def footprint(retina, command, max_opening: float = 5.0, finger_length: float = 
         py = command.y + ss * s + tt * c
         j = jnp.floor(px).astype(jnp.int32)
         i = jnp.floor(py).astype(jnp.int32)
+        ic, jc = jnp.clip(i, 0, h_ - 1), jnp.clip(j, 0, w_ - 1)
         inside = (i >= 0) & (i < h_) & (j >= 0) & (j < w_)
-        val = jnp.where(inside, retina[jnp.clip(i, 0, h_ - 1), jnp.clip(j, 0, w_ - 1)], 0.0)
-        return jnp.mean(val) * jnp.abs((s1 - s0) * (t1 - t0))
+        if seen is not None:
+            inside = inside & seen[ic, jc]
+        area = jnp.abs((s1 - s0) * (t1 - t0))
+        val = jnp.where(inside, retina[ic, jc], 0.0)
+        return jnp.mean(val) * area, (1.0 - jnp.mean(inside.astype(jnp.float32))) * area
 
     n_l = int(math.ceil(_SUB * l))
     n_f = int(math.ceil(_SUB * fw))
     n_w = int(math.ceil(_SUB * (max_opening + 2 * fw)))
+    left, right, palm = (overlap(0.0, l, half, half + fw, n_l, n_f), overlap(0.0, l, -half - fw, -half, n_l, n_f),
+                         overlap(-fw, 0.0, -half - fw, half + fw, n_f, n_w))
     return Footprint(
-        slot=overlap(0.0, l, -half, half, n_l, n_w),
-        inner=overlap(0.0, l / 2, -half, half, n_l // 2 + 1, n_w),
-        left=overlap(0.0, l, half, half + fw, n_l, n_f),
-        right=overlap(0.0, l, -half - fw, -half, n_l, n_f),
-        palm=overlap(-fw, 0.0, -half - fw, half + fw, n_f, n_w),
+        slot=overlap(0.0, l, -half, half, n_l, n_w)[0],
+        inner=overlap(0.0, l / 2, -half, half, n_l // 2 + 1, n_w)[0],
+        left=left[0], right=right[0], palm=palm[0],
+        unseen=left[1] + right[1] + palm[1],
     )
 
 
-def clear(retina, command, config) -> jnp.ndarray:
+def clear(retina, command, config, seen=None) -> jnp.ndarray:
     """The reflex's own veto: the hand of ``command`` would be sound on ``retina`` (``sound`` with
-    the hand of ``config``, a ``ReflexConfig``)."""
-    return sound(retina, command, config.max_opening, config.finger_length, config.finger_width)
+    the hand of ``config``, a ``ReflexConfig``, and the squares ``seen``)."""
+    return sound(retina, command, config.max_opening, config.finger_length, config.finger_width, seen)
 
 
 def sound(retina, command, max_opening: float = 5.0, finger_length: float = 5.0,
-          finger_width: float = 1.0):
+          finger_width: float = 1.0, seen=None):
     """Whether a command is geometrically sound (CONVENTIONS.md): both fingers and the palm on
-    (nearly) empty retina, the slot holding a real part of an object that reaches its inner half,
-    ``0 < width <= max_opening`` and every number finite. Works under ``jit`` and ``vmap``.
+    (nearly) empty, seen retina (at most ``UNSEEN_TOL`` of them outside the retina or on squares not
+    ``seen``: what the retina does not show is unknown, not empty), the slot holding a real part of an
+    object that reaches its inner half, ``0 < width <= max_opening`` and every number finite. Works
+    under ``jit`` and ``vmap``.
 
     Args:
       retina: ``[H, W]``.
       command: ``x, y, theta, width`` scalars.
+      seen: ``[H, W]`` bool, the squares the retina saw (default: all of them).
     Returns:
       bool scalar.
     """
-    f = footprint(retina, command, max_opening, finger_length, finger_width)
+    f = footprint(retina, command, max_opening, finger_length, finger_width, seen)
     finite = jnp.isfinite(command.x) & jnp.isfinite(command.y) & jnp.isfinite(command.theta) & jnp.isfinite(command.width)
     ok_width = (command.width > 0) & (command.width <= max_opening + 1e-4)
     return (finite & ok_width & (f.left <= FINGER_TOL) & (f.right <= FINGER_TOL) & (f.palm <= PALM_TOL)
-            & (f.slot >= SLOT_MIN) & (f.inner >= INNER_MIN))
+            & (f.unseen <= UNSEEN_TOL) & (f.slot >= SLOT_MIN) & (f.inner >= INNER_MIN))

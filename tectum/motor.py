@@ -37,7 +37,7 @@ def _safe_div(num, den):
     return jnp.where(ok, num / jnp.where(ok, den, 1.0), 0.0)
 
 
-def motor_command(retina, c, d, e, membership, strength, config):
+def motor_command(retina, c, d, e, membership, strength, config, seen=None):
     """Firing-weighted averages within the chosen region: the motor command.
 
     Paper: "The hand position and orientation command is obtained by computing the sum of the x and y
@@ -68,12 +68,14 @@ def motor_command(retina, c, d, e, membership, strength, config):
         cell answers alone; if its hand lands on darkness too, the command is not ``valid``.
         This is the paper's remedy ("excitation caused by objects not in the chosen region could
         be used to prevent those motor responses which would bump into other objects"; small
-        objects "picked up from any orientation").
+        objects "picked up from any orientation"). What the retina did not see is unknown, not empty:
+        a finger or the palm outside the retina or on a square not ``seen`` fails the check too.
 
     Args:
       retina: ``[H, W]``, for the footprint check.
       c: ``[K, H, W]``; d, e: ``[n_openings, K, H, W]``; membership: ``[K, H, W]`` in [0, 1].
       strength: scalar, the chosen region's biased firing.
+      seen: ``[H, W]`` bool, the squares the retina saw (default: all).
     Returns:
       ``GraspCommand`` of scalars; ``valid`` says the region fired and the hand's footprint is clear.
     """
@@ -82,27 +84,30 @@ def motor_command(retina, c, d, e, membership, strength, config):
     o = jnp.asarray(openings(config), jnp.float32).reshape((-1,) + (1,) * (d.ndim - 1))
     o_left = _safe_div(jnp.sum(d * o, 0), jnp.sum(d, 0))
     o_right = _safe_div(jnp.sum(e * o, 0), jnp.sum(e, 0))
-    return command_from_openings(retina, list(c), list(o_left), list(o_right), list(membership), strength, config)
+    return command_from_openings(retina, list(c), list(o_left), list(o_right), list(membership), strength, config,
+                                 seen)
 
 
-def _clear(retina, commands, config):
+def _clear(retina, commands, config, seen=None):
     """``tectum.hand.clear`` of every candidate command: leaves ``[n, *lanes]``, returns ``[n, *lanes]``
     (one footprint program for all candidates, not one per candidate)."""
     from tectum.hand import clear
 
-    each = jax.vmap(clear, in_axes=(None, 0, None))
+    if seen is None:
+        seen = jnp.ones(retina.shape, bool)
+    each = jax.vmap(clear, in_axes=(None, 0, None, None))
     if retina.ndim == 2:
-        return each(retina, commands, config)
+        return each(retina, commands, config, seen)
     if retina.ndim != 3:
         raise ValueError(f"the motor stage takes [H, W] or [H, W, lanes] retinas, got {retina.shape}")
-    return jax.vmap(each, in_axes=(2, 1, None), out_axes=1)(retina, commands, config)
+    return jax.vmap(each, in_axes=(2, 1, None, 2), out_axes=1)(retina, commands, config, seen)
 
 
-def command_from_openings(retina, c, o_left, o_right, membership, strength, config):
+def command_from_openings(retina, c, o_left, o_right, membership, strength, config, seen=None):
     """``motor_command`` from each cell's d- and e-weighted mean openings instead of d and e.
 
     Args:
-      retina: ``[H, W, *lanes]`` (at most one lane axis).
+      retina: ``[H, W, *lanes]`` (at most one lane axis); seen: the same shape, bool (default: all).
       c, o_left, o_right, membership: sequences of ``n_orient`` maps ``[H, W, *lanes]``
         (``o_left``, ``o_right`` as ``tectum.concurrence.finger_room`` gives them).
       strength: ``[*lanes]``.
@@ -164,7 +169,7 @@ def command_from_openings(retina, c, o_left, o_right, membership, strength, conf
     sh_b, held_b = read(shift), read(held)
     cos_b, sin_b = jnp.asarray(cos)[kb], jnp.asarray(sin)[kb]
     best = finish(top, cos_b, sin_b, (jb + 0.5) - sin_b * sh_b, (ib + 0.5) + cos_b * sh_b, held_b)
-    ok = _clear(retina, jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), averaged, best), config)
+    ok = _clear(retina, jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), averaged, best), config, seen)
     ok_avg, ok_best = averaged.valid & ok[0], best.valid & ok[1]
     out = jax.tree_util.tree_map(lambda a, b: jnp.where(ok_avg, a, jnp.where(ok_best, b, a)), averaged, best)
     return out._replace(valid=ok_avg | ok_best)

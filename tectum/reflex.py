@@ -47,7 +47,7 @@ class Sheets(NamedTuple):
     command: GraspCommand
 
 
-def _sheets_one(retina: jnp.ndarray, config: ReflexConfig) -> Sheets:
+def _sheets_one(retina: jnp.ndarray, seen: jnp.ndarray, config: ReflexConfig) -> Sheets:
     finite = jnp.all(jnp.isfinite(retina))
     clean = jnp.where(finite, retina, 0.0)
     with jax.named_scope("detectors"):
@@ -57,7 +57,7 @@ def _sheets_one(retina: jnp.ndarray, config: ReflexConfig) -> Sheets:
     with jax.named_scope("select"):
         regions, winner, membership, strength = select(c, config)
     with jax.named_scope("motor_command"):
-        cmd = motor_command(clean, c, d, e, membership, strength, config)
+        cmd = motor_command(clean, c, d, e, membership, strength, config, seen)
     return Sheets(a, b, d, e, c, regions, winner, membership, _vouched(cmd, finite, strength, config))
 
 
@@ -80,15 +80,26 @@ def _check(retina) -> jnp.ndarray:
     return jnp.asarray(retina, jnp.float32)
 
 
-def _lift(fn, retina, config):
+def _check_seen(seen, retina) -> jnp.ndarray:
+    """``seen`` as bool ``retina.shape`` (all True where None; a ``[H, W]`` mask serves a whole batch)."""
+    if seen is None:
+        return jnp.ones(retina.shape, bool)
+    seen = jnp.asarray(seen)
+    if seen.shape[-2:] != retina.shape[-2:] or seen.ndim > retina.ndim:
+        raise ValueError(f"seen must be (..., H, W) like the retina {tuple(retina.shape)}, got {tuple(seen.shape)}")
+    return jnp.broadcast_to(seen.astype(bool), retina.shape)
+
+
+def _lift(fn, retina, seen, config):
     batch = retina.shape[:-2]
     flat = retina.reshape((-1,) + retina.shape[-2:])
-    out = jax.vmap(fn, in_axes=(0, None))(flat, config)
+    out = jax.vmap(fn, in_axes=(0, 0, None))(flat, seen.reshape(flat.shape), config)
     return jax.tree_util.tree_map(lambda v: v.reshape(batch + v.shape[1:]), out)
 
 
-def _command_lanes(retina: jnp.ndarray, config: ReflexConfig) -> GraspCommand:
-    """The reflex on ``retina [H, W, L]`` (L independent retinas on the lane axis): commands ``[L]``.
+def _command_lanes(retina: jnp.ndarray, seen: jnp.ndarray, config: ReflexConfig) -> GraspCommand:
+    """The reflex on ``retina [H, W, L]`` (L independent retinas on the lane axis, ``seen`` alike):
+    commands ``[L]``.
     Maps travel between stages as tuples of per-orientation ``[H, W, L]`` arrays."""
     finite = jnp.all(jnp.isfinite(retina), axis=(0, 1))
     clean = jnp.where(finite, retina, 0.0)
@@ -99,7 +110,7 @@ def _command_lanes(retina: jnp.ndarray, config: ReflexConfig) -> GraspCommand:
     with jax.named_scope("select"):
         _, _, membership, strength = orient_select(c, config)
     with jax.named_scope("motor_command"):
-        cmd = command_from_openings(clean, c, o_left, o_right, membership, strength, config)
+        cmd = command_from_openings(clean, c, o_left, o_right, membership, strength, config, seen)
     return _vouched(cmd, finite, strength, config)
 
 
@@ -107,7 +118,7 @@ LANE_CHUNK = {"cpu": 32}  # retinas per pass of the lane program, by backend (ot
 
 
 @jax.jit
-def _reflex(retina, config):
+def _reflex(retina, seen, config):
     """Batches above ``LANE_CHUNK`` run chunk by chunk (``lax.map``, one compiled chunk program):
     a chunk's maps stay in cache, where a whole batch's [H, W, N] maps are streamed from memory by
     every stage (on this 2-core CPU, throughput at batch 1024 was half that at batch 32-64). A GPU
@@ -115,29 +126,38 @@ def _reflex(retina, config):
     chunk = LANE_CHUNK.get(jax.default_backend())
     batch = retina.shape[:-2]
     flat = retina.reshape((-1,) + retina.shape[-2:])
+    flat_seen = seen.reshape(flat.shape)
     n, (h, w) = flat.shape[0], flat.shape[1:]
     if chunk is None or n <= chunk:
-        out = _command_lanes(jnp.moveaxis(flat, 0, -1), config)
+        out = _command_lanes(jnp.moveaxis(flat, 0, -1), jnp.moveaxis(flat_seen, 0, -1), config)
     else:
         m = -(-n // chunk)
-        flat = jnp.pad(flat, [(0, m * chunk - n), (0, 0), (0, 0)])  # empty retinas: not valid
+        pad = [(0, m * chunk - n), (0, 0), (0, 0)]
+        flat, flat_seen = jnp.pad(flat, pad), jnp.pad(flat_seen, pad)  # empty retinas: not valid
         chunks = jnp.moveaxis(flat.reshape(m, chunk, h, w), 1, -1)
-        out = jax.lax.map(lambda x: _command_lanes(x, config), chunks)
+        seen_chunks = jnp.moveaxis(flat_seen.reshape(m, chunk, h, w), 1, -1)
+        out = jax.lax.map(lambda xs: _command_lanes(xs[0], xs[1], config), (chunks, seen_chunks))
         out = jax.tree_util.tree_map(lambda v: v.reshape(-1)[:n], out)
     return jax.tree_util.tree_map(lambda v: v.reshape(batch), out)
 
 
 @jax.jit
-def _sheets(retina, config):
-    return _lift(_sheets_one, retina, config)
+def _sheets(retina, seen, config):
+    return _lift(_sheets_one, retina, seen, config)
 
 
-def reflex(retina, config: ReflexConfig = ReflexConfig()) -> GraspCommand:
+def reflex(retina, config: ReflexConfig = ReflexConfig(), seen=None) -> GraspCommand:
     """The grasp reflex: one motor command per retina.
 
     Args:
       retina: ``(..., H, W)`` darkness proportions in [0, 1] (float; cast to float32).
       config: ``ReflexConfig``.
+      seen: ``(..., H, W)`` bool (or ``(H, W)`` for the whole batch), the squares the retina saw;
+        default all. What the retina does not show is unknown, not empty (CONVENTIONS.md): the
+        footprint check (``config.veto``) declines a hand whose fingers or palm would lie outside the
+        retina or on unseen squares (falling back to the region's best cell where that hand lies in
+        view), and unseen squares hold no object for the slot. A picture padded to a square passes
+        its padding as unseen (``tectum.image.load_retina(...).seen``).
     Returns:
       ``GraspCommand`` whose leaves have the retina's leading shape: palm ``x, y`` (retina units),
       ``theta`` (radians), ``width`` (retina units), ``strength`` and ``valid``. ``valid`` is False
@@ -146,12 +166,15 @@ def reflex(retina, config: ReflexConfig = ReflexConfig()) -> GraspCommand:
     Raises:
       ValueError, TypeError: at trace time, for a retina of the wrong rank or dtype.
     """
-    return _reflex(_check(retina), config)
+    retina = _check(retina)
+    return _reflex(retina, _check_seen(seen, retina), config)
 
 
-def sheets(retina, config: ReflexConfig = ReflexConfig()) -> Sheets:
-    """Every intermediate map of the reflex, for plots and analysis (see ``Sheets``)."""
-    return _sheets(_check(retina), config)
+def sheets(retina, config: ReflexConfig = ReflexConfig(), seen=None) -> Sheets:
+    """Every intermediate map of the reflex, for plots and analysis (see ``Sheets``; ``seen`` as for
+    ``reflex``)."""
+    retina = _check(retina)
+    return _sheets(retina, _check_seen(seen, retina), config)
 
 
 def validate(retina) -> np.ndarray:

@@ -45,7 +45,7 @@ import numpy as np
 
 from tectum.config import ReflexConfig
 from tectum.detectors import kernels
-from tectum.hand import FINGER_TOL, INNER_MIN, PALM_TOL, SLOT_MIN
+from tectum.hand import FINGER_TOL, INNER_MIN, PALM_TOL, SLOT_MIN, UNSEEN_TOL
 from tectum.motor import GraspCommand
 
 __all__ = ["CELL", "FINGER_CELL", "REGION", "SerialSheets", "reflex", "sheets", "footprint", "sound"]
@@ -260,7 +260,7 @@ def _command(c, held, gx, gy, weight, strength, config):
     return GraspCommand(x, y, theta, width, strength, total > 0)
 
 
-def _motor(retina, c, d, e, membership, strength, config, shape):
+def _motor(retina, c, d, e, membership, strength, config, shape, seen=None):
     """The averaged command over the chosen region, vetoed by its footprint, with the fallback to the
     region's most excited cell (``tectum.motor.motor_command``)."""
     if len(c) == 0:
@@ -288,8 +288,8 @@ def _motor(retina, c, d, e, membership, strength, config, shape):
     best = int(np.argmax(region))  # first maximum in (k, i, j) order, as argmax of the dense map
     best_w[best] = region[best]
     fallback = _command(c, held, gx, gy, best_w, strength, config)
-    ok_avg = averaged.valid and sound(retina, averaged, config)
-    ok_best = fallback.valid and sound(retina, fallback, config)
+    ok_avg = averaged.valid and sound(retina, averaged, config, seen)
+    ok_best = fallback.valid and sound(retina, fallback, config, seen)
     out = averaged if ok_avg or not ok_best else fallback
     return out._replace(valid=bool(ok_avg or ok_best))
 
@@ -301,11 +301,14 @@ class Footprint(NamedTuple):
     left: float
     right: float
     palm: float
+    unseen: float = 0.0
 
 
-def footprint(retina, command, max_opening=5.0, finger_length=5.0, finger_width=1.0) -> Footprint:
+def footprint(retina, command, max_opening=5.0, finger_length=5.0, finger_width=1.0, seen=None) -> Footprint:
     """``tectum.hand.footprint`` in numpy: the same midpoint quadrature (``_SUB`` points per unit
-    along each side of every part), for one command on one retina ``[H, W]``."""
+    along each side of every part), for one command on one retina ``[H, W]`` whose squares ``seen``
+    (bool ``[H, W]``, default all) were seen."""
+    h_, w_ = retina.shape
     l, fw = finger_length, finger_width
     half = min(max(float(command.width), 0.0), max_opening) / 2.0
     c, s = math.cos(command.theta), math.sin(command.theta)
@@ -315,29 +318,36 @@ def footprint(retina, command, max_opening=5.0, finger_length=5.0, finger_width=
         tt = t0 + (t1 - t0) * ((np.arange(nt) + 0.5) / nt)[None, :]
         px = command.x + ss * c - tt * s
         py = command.y + ss * s + tt * c
-        val = _gather(retina, np.floor(py).astype(np.int64), np.floor(px).astype(np.int64))
-        return float(np.mean(val)) * abs((s1 - s0) * (t1 - t0))
+        i, j = np.floor(py).astype(np.int64), np.floor(px).astype(np.int64)
+        inside = (i >= 0) & (i < h_) & (j >= 0) & (j < w_)
+        if seen is not None:
+            inside &= seen[np.clip(i, 0, h_ - 1), np.clip(j, 0, w_ - 1)]
+        val = np.where(inside, _gather(retina, i, j), 0.0)
+        area = abs((s1 - s0) * (t1 - t0))
+        return float(np.mean(val)) * area, (1.0 - float(np.mean(inside))) * area
 
     n_l = int(math.ceil(_SUB * l))
     n_f = int(math.ceil(_SUB * fw))
     n_w = int(math.ceil(_SUB * (max_opening + 2 * fw)))
+    left, right, palm = (overlap(0.0, l, half, half + fw, n_l, n_f), overlap(0.0, l, -half - fw, -half, n_l, n_f),
+                         overlap(-fw, 0.0, -half - fw, half + fw, n_f, n_w))
     return Footprint(
-        slot=overlap(0.0, l, -half, half, n_l, n_w),
-        inner=overlap(0.0, l / 2, -half, half, n_l // 2 + 1, n_w),
-        left=overlap(0.0, l, half, half + fw, n_l, n_f),
-        right=overlap(0.0, l, -half - fw, -half, n_l, n_f),
-        palm=overlap(-fw, 0.0, -half - fw, half + fw, n_f, n_w),
+        slot=overlap(0.0, l, -half, half, n_l, n_w)[0],
+        inner=overlap(0.0, l / 2, -half, half, n_l // 2 + 1, n_w)[0],
+        left=left[0], right=right[0], palm=palm[0],
+        unseen=left[1] + right[1] + palm[1],
     )
 
 
-def sound(retina, command, config: ReflexConfig = ReflexConfig()) -> bool:
-    """``tectum.hand.clear`` in numpy: the hand of ``config`` at ``command`` is geometrically sound."""
+def sound(retina, command, config: ReflexConfig = ReflexConfig(), seen=None) -> bool:
+    """``tectum.hand.clear`` in numpy: the hand of ``config`` at ``command`` is geometrically sound
+    on the squares ``seen``."""
     if not all(math.isfinite(v) for v in (command.x, command.y, command.theta, command.width)):
         return False
     if not 0 < command.width <= config.max_opening + 1e-4:
         return False
-    f = footprint(retina, command, config.max_opening, config.finger_length, config.finger_width)
-    return (f.left <= FINGER_TOL and f.right <= FINGER_TOL and f.palm <= PALM_TOL
+    f = footprint(retina, command, config.max_opening, config.finger_length, config.finger_width, seen)
+    return (f.left <= FINGER_TOL and f.right <= FINGER_TOL and f.palm <= PALM_TOL and f.unseen <= UNSEEN_TOL
             and f.slot >= SLOT_MIN and f.inner >= INNER_MIN)
 
 
@@ -351,8 +361,9 @@ def _retina(retina) -> np.ndarray:
     return r if np.issubdtype(r.dtype, np.floating) else r.astype(np.float32)
 
 
-def sheets(retina, config: ReflexConfig = ReflexConfig()) -> SerialSheets:
-    """Every list of the serial reflex (see ``SerialSheets``) for one retina ``[H, W]``.
+def sheets(retina, config: ReflexConfig = ReflexConfig(), seen=None) -> SerialSheets:
+    """Every list of the serial reflex (see ``SerialSheets``) for one retina ``[H, W]`` whose squares
+    ``seen`` (bool ``[H, W]``, default all) were seen, as ``tectum.reflex`` takes it.
 
     A retina holding a non-finite value is treated as ``tectum.reflex`` treats it: as empty, with
     ``valid=False``.
@@ -368,16 +379,18 @@ def sheets(retina, config: ReflexConfig = ReflexConfig()) -> SerialSheets:
     a, b = _detector_lists(retina, config)
     d, e, c = _concurrence_lists(a, b, config, shape)
     regions, zero_regions, zero_winner, membership, strength = _select(c, config, shape)
-    cmd = _motor(retina, c, d, e, membership, strength, config, shape)
+    if seen is not None:
+        seen = np.broadcast_to(np.asarray(seen, bool), shape)
+    cmd = _motor(retina, c, d, e, membership, strength, config, shape, seen)
     cmd = cmd._replace(valid=bool(cmd.valid and strength > float(config.min_strength)))
     return SerialSheets(a, b, d, e, c, regions, zero_regions, zero_winner, membership, cmd)
 
 
-def reflex(retina, config: ReflexConfig = ReflexConfig()) -> GraspCommand:
+def reflex(retina, config: ReflexConfig = ReflexConfig(), seen=None) -> GraspCommand:
     """The grasp reflex, serially: one ``GraspCommand`` of Python floats (and a bool ``valid``) for
     one retina ``[H, W]``; the same command as ``tectum.reflex`` to float32 rounding.
 
     Raises:
       ValueError, TypeError: a retina that is not one ``(H, W)`` array of numbers.
     """
-    return sheets(retina, config).command
+    return sheets(retina, config, seen).command

@@ -46,7 +46,7 @@ def _program(mesh: Mesh):
     from tectum.reflex import _reflex
 
     spec = PartitionSpec("batch")
-    return jax.jit(_shard_map(lambda r, c: _reflex(r, c), mesh=mesh, in_specs=(spec, PartitionSpec()),
+    return jax.jit(_shard_map(lambda r, c: _reflex(r, jnp.ones(r.shape, bool), c), mesh=mesh, in_specs=(spec, PartitionSpec()),
                               out_specs=spec))
 
 
