@@ -17,11 +17,12 @@ if (_platform.system() == "Linux" and not _os.environ.get("MUJOCO_GL")
 
 from . import scenes  # noqa: E402  (after MUJOCO_GL: scenes may import MuJoCo one day)
 
-__all__ = ["grasp_trials", "TrialConfig", "TrialResult", "scenes"]
+_TRIALS = ("grasp_trials", "prepare", "run", "outcome", "TrialConfig", "TrialResult", "TrialSetup", "RawTrials")
+__all__ = list(_TRIALS) + ["scenes"]
 
 
 def __getattr__(name):
-    if name in ("grasp_trials", "TrialConfig", "TrialResult"):
+    if name in _TRIALS:
         from . import trials
         return getattr(trials, name)
     raise AttributeError(f"module 'tectum.sim' has no attribute {name!r}")

@@ -1,10 +1,13 @@
 """tectum: a visual grasp reflex as a parallel neural sheet (after R. L. Didday, "Thoughts about a
 visual guided grasp reflex").
 
-Public face: ``ReflexConfig``, ``GraspCommand``, ``reflex``, ``sheets``, ``validate``, ``rasterise``,
-and the submodules ``serial`` (the paper's own serial organisation), ``hand`` (the hand's geometry and
+Public face: ``ReflexConfig``, ``Hand``, ``GraspCommand``, ``reflex``, ``sheets``, ``validate``,
+``rasterise``, and the submodules ``serial`` (the paper's own serial organisation), ``hand`` (the hand's geometry and
 the soundness test) and ``paper`` (the paper's scenes). ``tectum.plot`` (matplotlib drawings) and
-``tectum.image`` (pictures to retinas) are imported on demand.
+``tectum.image`` (pictures to retinas) are imported on demand. The stage modules
+(``detectors``, ``concurrence``, ``select``, ``motor``) hold the readable forms of the stages;
+``tectum._lanes`` (their fast lane forms) and ``tectum._numerics`` are internal, with no stability
+guarantee. ``tectum.sim`` (MuJoCo trials) is imported only when asked for.
 
 The names load on first use (PEP 562), so ``import tectum`` alone, and the ``tectum`` command's
 ``--help`` and ``--version``, do not import JAX.
@@ -15,12 +18,12 @@ import types
 
 __version__ = "0.1.0"
 
-_NAMES = {"ReflexConfig": "tectum.config", "GraspCommand": "tectum.motor", "rasterise": "tectum.raster",
+_NAMES = {"ReflexConfig": "tectum.config", "Hand": "tectum.hand", "GraspCommand": "tectum.motor", "rasterise": "tectum.raster",
           "Sheets": "tectum.reflex", "reflex": "tectum.reflex", "sheets": "tectum.reflex",
           "validate": "tectum.reflex"}
 _SUBMODULES = ("hand", "paper", "serial")
 
-__all__ = ["ReflexConfig", "GraspCommand", "Sheets", "reflex", "sheets", "validate", "rasterise",
+__all__ = ["ReflexConfig", "Hand", "GraspCommand", "Sheets", "reflex", "sheets", "validate", "rasterise",
            "hand", "paper", "serial", "__version__"]
 
 
