@@ -214,16 +214,17 @@ def levels(picture: Picture, polarity: str = "auto") -> Levels:
     lo_n, hi_n = hist[:t + 1].sum(), hist[t + 1:].sum()
     mean_lo = float((hist[:t + 1] * v[:t + 1]).sum() / max(lo_n, 1)) / top
     mean_hi = float((hist[t + 1:] * v[t + 1:]).sum() / max(hi_n, 1)) / top
-    if lo_n == 0 or hi_n == 0 or mean_hi - mean_lo < MIN_CONTRAST:
-        raise ValueError(f"empty image: no two levels of luminance differ by {MIN_CONTRAST:g} (Otsu's "
-                         f"classes at {mean_lo:.2f} and {mean_hi:.2f})")
-    border = _border(codes)
     if opaque is not None:
         see_through = float(np.mean(~_border(opaque)))
         if polarity == "auto" and see_through >= BORDER_SURE:
             lut = np.ones(top + 1, np.float32)  # darkness is the opacity: to_retina multiplies by alpha
             return Levels(lut, "opaque", (t + 0.5) / top, mean_lo, mean_hi,
                           f"{see_through:.0%} of the border is transparent: the opaque pixels are the objects", ())
+    if lo_n == 0 or hi_n == 0 or mean_hi - mean_lo < MIN_CONTRAST:
+        raise ValueError(f"empty image: no two levels of luminance differ by {MIN_CONTRAST:g} (Otsu's "
+                         f"classes at {mean_lo:.2f} and {mean_hi:.2f})")
+    border = _border(codes)
+    if opaque is not None:
         border = border[_border(opaque)]
     light_border = float(np.mean(border > t)) if border.size else 1.0
     warnings = []
