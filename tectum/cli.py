@@ -12,12 +12,13 @@ persistent cache (``tectum.cache``), so a second ``tectum grasp`` does not recom
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import sys
 import time
 from pathlib import Path
+
+from tectum.report import Progress, write_json
 
 __all__ = ["main"]
 
@@ -141,7 +142,7 @@ def cmd_demo(args):
         print(f"{name:6} {r['x']:7.2f} {r['y']:7.2f} {r['theta_deg']:6.1f}d {r['width']:6.2f} {n_c:8d}  "
               f"{'yes' if r['valid'] else 'no'}")
         files += _demo_scene(name, rets[i], one, config, out)
-    (out / "commands.json").write_text(json.dumps(rows, indent=2) + "\n")
+    write_json(out / "commands.json", rows, indent=2)
     print(f"x, y: palm centre (retina units); theta: approach direction; c cells: excited class c cells "
           f"in the chosen region (the paper reports eleven for fig4).")
     print(f"reflex (3 scenes, with compilation) {t_reflex:.1f} s; wrote {len(files)} PNGs and "
@@ -177,12 +178,6 @@ def _writable_file(path, flag):
     if not os.access(parent, os.W_OK | os.X_OK) or (p.exists() and not os.access(p, os.W_OK)):
         raise UserError(f"{flag} {path}: not writable")
     return p
-
-
-def _write_atomic(path, text):
-    tmp = Path(f"{path}.tmp{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def _pictures(names):
@@ -265,7 +260,7 @@ def cmd_grasp(args):
                       objects_luminance=lv.objects, warnings=list(lv.warnings), notes=list(img.picture.notes),
                       pixels_per_unit=img.scale, palm_pixel={"column": x_px, "row": y_px},
                       seen_fraction=float(img.seen.mean()))
-        _write_atomic(out / f"{stem}_command.json", json.dumps(record, indent=2) + "\n")
+        write_json(out / f"{stem}_command.json", record, indent=2)
         _grasp_figure(img, retinas[k], cmd, config, args.size, out / f"{stem}_grasp.png")
         for line in img.picture.notes + lv.warnings:
             print(f"tectum grasp: {f}: note: {line}", file=sys.stderr)
@@ -284,26 +279,6 @@ def cmd_grasp(args):
 
 
 # --- evaluate -----------------------------------------------------------------------------------------
-
-class _Progress:
-    """A one-line progress bar on stderr (a line per update when stderr is not a terminal)."""
-
-    def __init__(self, total, label, width=30):
-        self.total, self.label, self.width, self.done = total, label, width, 0
-        self.t0 = time.perf_counter()
-        self.tty = sys.stderr.isatty()
-
-    def update(self, n):
-        self.done += n
-        frac = self.done / max(self.total, 1)
-        bar = "#" * round(frac * self.width)
-        rate = self.done / max(time.perf_counter() - self.t0, 1e-9)
-        line = f"{self.label} [{bar:<{self.width}}] {self.done}/{self.total} ({rate:.1f}/s)"
-        sys.stderr.write(("\r" + line) if self.tty else line + "\n")
-        if self.tty and self.done >= self.total:
-            sys.stderr.write("\n")
-        sys.stderr.flush()
-
 
 def resolve_engine(engine: str) -> str:
     """``"auto"``: native MuJoCo on a CPU (faster there, and the referee), MJX on an accelerator."""
@@ -346,7 +321,7 @@ def cmd_evaluate(args):
     n, batch = len(sc), min(args.batch, len(sc))
     success = np.zeros(n, bool)
     attempted = np.zeros(n, bool)
-    bar = _Progress(n, f"trials ({engine})")
+    bar = Progress(n, f"trials ({engine})", unit="trial")
     for s in range(0, n, batch):
         idx = np.arange(s, s + batch) % n  # the last chunk wraps round: one batch shape, one compile
         # the GraspCommand itself, so that a declined command (valid=False) is never attempted
@@ -358,6 +333,7 @@ def cmd_evaluate(args):
         bar.update(len(take))
     if np.any(success & ~cmd.valid) or np.any(attempted & ~cmd.valid):
         raise RuntimeError("a declined command was attempted: the trials ignored GraspCommand.valid")
+    bar.close()
     fam = np.array([s.family for s in sc])
     summary = {}
     print(f"\nengine {engine}\n{'family':12} {'trials':>6} {'valid':>6} {'success':>8}")
@@ -369,9 +345,9 @@ def cmd_evaluate(args):
             print("-" * 35)
         print(f"{f:12} {m.sum():6d} {cmd.valid[m].mean():6.0%} {success[m].mean():8.1%}")
     if args.json:
-        _write_atomic(args.json, json.dumps({"engine": engine, "engine_asked": args.engine, "n": args.n,
-                                             "seed": args.seed, "tectum": tectum.__version__,
-                                             "families": summary}, indent=2) + "\n")
+        write_json(args.json, {"engine": engine, "engine_asked": args.engine, "n": args.n,
+                               "seed": args.seed, "tectum": tectum.__version__,
+                               "families": summary}, indent=2)
     if args.save_failures:
         _save_failures(args, sc, cmd, success, config)
     return 0 if success.any() else 1
@@ -385,7 +361,7 @@ def _save_failures(args, sc, cmd, success, config):
 
     out = Path(args.save_failures)
     failed = np.flatnonzero(~success)[: args.max_failures]
-    bar = _Progress(len(failed), "rendering failures")
+    bar = Progress(len(failed), "rendering failures")
     for i in failed:
         stem = out / f"{sc[i].family}_{i:04d}"
         fig, (ax,) = _figure()
@@ -400,6 +376,7 @@ def _save_failures(args, sc, cmd, success, config):
             render.save(sc[i].polygons, [float(one.x), float(one.y), float(one.theta), float(one.width)],
                         stem, config)
         bar.update(1)
+    bar.close()
     print(f"saved {len(failed)} failure(s) to {out}/ (retina with the command; frames and GIF of the "
           f"trial replayed in native MuJoCo)")
 

@@ -181,7 +181,7 @@ def _sheets(retina, seen, config):
     return _lift(_sheets_one, retina, seen, config)
 
 
-def reflex(retina, config: ReflexConfig = ReflexConfig(), seen=None) -> GraspCommand:
+def reflex(retina: jax.Array, config: ReflexConfig = ReflexConfig(), seen=None) -> GraspCommand:
     """The grasp reflex: one motor command per retina.
 
     Args:
@@ -205,7 +205,7 @@ def reflex(retina, config: ReflexConfig = ReflexConfig(), seen=None) -> GraspCom
     return batched_reflex(retina, config, check_seen(seen, retina))
 
 
-def sheets(retina, config: ReflexConfig = ReflexConfig(), seen=None) -> Sheets:
+def sheets(retina: jax.Array, config: ReflexConfig = ReflexConfig(), seen=None) -> Sheets:
     """Every intermediate map of the reflex, for plots and analysis (see ``Sheets``; ``seen`` as for
     ``reflex``)."""
     retina = check_retina(retina)
