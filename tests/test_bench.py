@@ -68,7 +68,7 @@ def test_exhaustive_finds_sound_pose_on_bar_and_none_on_empty():
 def test_exhaustive_screen_matches_direct_sampling():
     """The quarter-turn shortcut equals sampling the turned frame directly."""
     r = jnp.asarray(_bar(0.3), jnp.float32)
-    _, radius, _, _ = baselines._grid((50, 50), CFG)
+    _, radius, _, _ = baselines.exhaustive_grid((50, 50), CFG)
     a = baselines._frame_image(r, 0.2, radius)
     b = baselines._frame_image(r, 0.2 + math.pi / 2, radius)
     np.testing.assert_allclose(np.flip(np.swapaxes(np.asarray(a), 0, 1), 1), np.asarray(b), atol=0)
