@@ -62,18 +62,52 @@ def commands(method, retina, key, cfg=ReflexConfig(), chunk=16):
     return GraspCommand(*(np.concatenate([getattr(p, k) for p in parts])[:n] for k in GraspCommand._fields))
 
 
-def _rows(cmd):
+def command_rows(cmd):
+    """``[n, 4]`` float64 rows (x, y, theta, width) of a ``GraspCommand``."""
     return np.stack([cmd.x, cmd.y, cmd.theta, cmd.width], 1).astype(np.float64)
 
 
 def trials(objs, rows, attempted, tcfg, engine="native"):
-    """``(held [n], lift [n], blocked [n])``: ``sim.objects.grasp_trials`` on the attempted rows only."""
-    held, lift, blocked = np.zeros(len(objs), bool), np.zeros(len(objs)), np.zeros(len(objs), bool)
+    """``{success, lift, stable, blocked}`` (``[n]`` each): ``sim.objects.grasp_trials`` (each object
+    with its own height and mass) on the attempted rows only; the others fail, are not simulated,
+    and have ``lift`` 0."""
+    n = len(objs)
+    attempted = np.asarray(attempted, bool) & np.all(np.isfinite(rows), 1)
+    out = {"success": np.zeros(n, bool), "lift": np.zeros(n), "stable": np.ones(n, bool), "blocked": np.zeros(n, bool)}
     idx = np.flatnonzero(attempted)
     if len(idx):
         res = so.grasp_trials([objs[i] for i in idx], rows[idx], tcfg, engine=engine)
-        held[idx], lift[idx], blocked[idx] = res.success, res.lift, res.blocked & res.attempted
-    return held, lift, blocked
+        out["success"][idx], out["lift"][idx], out["stable"][idx] = res.success, res.lift, res.stable
+        out["blocked"][idx] = res.blocked & res.attempted
+    return out
+
+
+def sound_true(objs, cmd, rcfg=ReflexConfig()):
+    """``[n]`` bool: ``cmd`` (a ``GraspCommand`` ``[n]``) valid and sound on each object's true shape."""
+    rows, valid = command_rows(cmd), np.asarray(cmd.valid, bool)
+    return valid & np.array([so.sound_on_shape(o, rows[i:i + 1], max_opening=rcfg.max_opening,
+                                               finger_length=rcfg.finger_length,
+                                               finger_width=rcfg.finger_width).sound[0] for i, o in enumerate(objs)])
+
+
+def _held_part(obj, command, rcfg):
+    """What the slot holds at ``command``: the object's extent across the slot (``held_width``: a tight
+    fit when near the opening) and along it (``held_length``: from ``held_from`` to ``held_to``, in the
+    hand frame's ``s``; a short part when much under the finger length)."""
+    import shapely
+
+    from tectum.hand import parts, rect_polygon
+
+    x, y, th, w = command
+    slot = shapely.Polygon(rect_polygon(th, (x, y), parts(w, rcfg.finger_length, rcfg.finger_width)["slot"]))
+    inside = obj.shape.intersection(slot)
+    if inside.is_empty:
+        return {}
+    pts = np.concatenate([np.asarray(g.exterior.coords) for g in getattr(inside, "geoms", [inside]) if g.geom_type == "Polygon"])
+    d = pts - [x, y]
+    s_, t_ = d @ [math.cos(th), math.sin(th)], d @ [-math.sin(th), math.cos(th)]
+    return {"held_width": float(t_.max() - t_.min()), "held_length": float(s_.max() - s_.min()),
+            "held_from": float(s_.min()), "held_to": float(s_.max())}
 
 
 def _extent(obj):
@@ -91,23 +125,26 @@ def evaluate_chunk(objs, methods, key, rcfg, tcfg, engine="native"):
                                      finger_width=rcfg.finger_width) for o in objs]
     ex_rows = np.stack([s.command for s in search])
     ex_ok = np.array([s.sound for s in search])
-    held, lift, _ = trials(objs, np.nan_to_num(ex_rows), ex_ok, tcfg, engine)
-    for r, s, h, li in zip(recs, search, held, lift):
+    t = trials(objs, ex_rows, ex_ok, tcfg, engine)
+    for o, r, s, h, li in zip(objs, recs, search, t["success"], t["lift"]):
         r["exhaustive_on_shape"] = {"sound": s.sound, "n_sound": s.n_sound, "command": s.command,
-                                    "score": s.score, "held": bool(h), "lift": float(li)}
+                                    "score": s.score, "held": bool(h), "lift": float(li),
+                                    **(_held_part(o, s.command, rcfg) if s.sound else {})}
     for m in methods:
         cmd = commands(m, retina, key, rcfg)
-        rows, valid = _rows(cmd), np.asarray(cmd.valid, bool)
+        rows, valid = command_rows(cmd), np.asarray(cmd.valid, bool)
         ok_r, fp_r = (jax.tree_util.tree_map(np.asarray, v) for v in
                       _retina_footprint(jnp.asarray(retina), GraspCommand(*(jnp.asarray(v) for v in cmd))))
         shape_fp = [so.sound_on_shape(o, rows[i:i + 1], max_opening=rcfg.max_opening,
                                       finger_length=rcfg.finger_length, finger_width=rcfg.finger_width)
                     for i, o in enumerate(objs)]
         finite = np.all(np.isfinite(rows), 1)
-        held, lift, blocked = trials(objs, np.nan_to_num(rows), valid & finite, tcfg, engine)
+        t = trials(objs, rows, valid, tcfg, engine)
+        held, lift, blocked = t["success"], t["lift"], t["blocked"]
         if m == "reflex":
             declined = ~valid & finite
-            f_held, f_lift, f_blocked = trials(objs, np.nan_to_num(rows), declined, tcfg, engine)
+            t = trials(objs, rows, declined, tcfg, engine)
+            f_held, f_lift, f_blocked = t["success"], t["lift"], t["blocked"]
         for i, r in enumerate(recs):
             sf = shape_fp[i]
             r[m] = {"command": rows[i], "valid": bool(valid[i]), "strength": float(cmd.strength[i]),

@@ -4,6 +4,7 @@ and compute per grasp, for every scene family and every method of ``bench.baseli
   python -m bench.success                        # 2048 scenes a family, every family
   python -m bench.success --quick                # < 2 minutes on a 2-core CPU
   python -m bench.success --n 256 --engine native --json out/success.json
+  python -m bench.success --real --n 64          # the real-object families (tectum.sim.objects) too
 
 Per family and method (every rate over all scenes of the family; a command that is not ``valid``
 counts as unsound, unsuccessful and not between):
@@ -14,6 +15,16 @@ counts as unsound, unsuccessful and not between):
               scene's objects but in none of them: the hand aimed at the gap among the objects, the
               paper's response "between" two stimuli. An empty slot off to one side is a miss, not
               "between".
+Real-object families (``REAL``: ``urdf_train``, ``urdf_val``, ``rgb_train``, ``rgb_val``; the training
+splits of ``tectum.sim.objects``, each object in its most probable resting pose, seeded yaw and offset):
+``soundness`` is judged on the true shape (``sim.objects.sound_on_shape``: CONVENTIONS.md's fractions,
+exact areas), ``soundness_retina`` beside it; trials are native MuJoCo whatever ``--engine`` says, each
+object with its true height and mass (``sim.objects.trial_config``: one MJX program per config would
+compile per object); the exhaustive search on the true shape (``sim.objects.exhaustive_on_shape``) is
+the yardstick: ``graspable`` is the share of objects where it finds a sound pose. Their summary group
+is ``real``, kept out of ``all`` (issue 4's targets are on the drawn families). ``bench.real`` gives
+the per-object data and issue 8's Done-means on one split.
+
 Compute per grasp (``bench.baselines.compute``): FLOPs from XLA's cost analysis of the one-scene
 program, and wall time per grasp measured here (commands computed in fixed chunks of ``--chunk``
 scenes after one warm-up chunk, so no compile is timed). For the exhaustive search the FLOPs of the
@@ -44,6 +55,7 @@ from tectum import GraspCommand, ReflexConfig
 from tectum.hand import SLOT_MIN, footprint, sound
 
 MULTI = ("two", "three")
+REAL = ("urdf_train", "urdf_val", "rgb_train", "rgb_val")
 DEFAULT_FAMILIES = tuple(sim_scenes.GRASPABLE) + ("too_wide",) + MULTI
 
 
@@ -125,7 +137,8 @@ def _summary(result):
     methods = list(baselines.METHODS)
     out = {}
     for group, members in (("graspable", [f for f in fams if f in sim_scenes.GRASPABLE]),
-                           ("multi", [f for f in fams if f in MULTI]), ("all", list(fams))):
+                           ("multi", [f for f in fams if f in MULTI]), ("all", [f for f in fams if f not in REAL]),
+                           ("real", [f for f in fams if f in REAL])):
         if not members:
             continue
         g = {}
@@ -196,6 +209,7 @@ def main(argv=None):
     p.add_argument("--quick", action="store_true", help="8 scenes a family (< 2 min on 2 cores)")
     p.add_argument("--tiny", action="store_true", help="4 scenes of three families (tests)")
     p.add_argument("--families", nargs="+", default=None)
+    p.add_argument("--real", action="store_true", help=f"add the real-object families {REAL}")
     p.add_argument("--engine", choices=("auto", "mjx", "native"), default="auto",
                    help="auto: MJX on an accelerator, native MuJoCo on the CPU (faster there, shared/notes/MJX.md)")
     p.add_argument("--device", default=None, help="cpu or gpu (default: JAX's default backend)")
@@ -214,10 +228,10 @@ def main(argv=None):
     if a.tiny:
         a.n, a.chunk = 4, 4
         a.families = a.families or ["bar", "too_wide", "two"]
-    families = a.families or list(DEFAULT_FAMILIES)
-    unknown = [f for f in families if f not in sim_scenes.FAMILIES]
+    families = (a.families or list(DEFAULT_FAMILIES)) + (list(REAL) if a.real else [])
+    unknown = [f for f in families if f not in sim_scenes.FAMILIES and f not in REAL]
     if unknown:
-        p.error(f"unknown families {unknown}; known: {list(sim_scenes.FAMILIES)}")
+        p.error(f"unknown families {unknown}; known: {list(sim_scenes.FAMILIES) + list(REAL)}")
     _common.use_cache()
     devices = _common.select_device(a.device)
     engine = a.engine if a.engine != "auto" else ("native" if devices[0].platform == "cpu" else "mjx")
@@ -241,12 +255,20 @@ def main(argv=None):
     for fi, fam in enumerate(families):
         prog.update(0, f"{fam}: scenes")
         t0 = time.perf_counter()
-        sc = _trials.generate(fam, a.n, seed=a.seed * 1000 + fi)
+        if fam in REAL:
+            from bench import real
+            from tectum.sim import objects as so
+            objs = so.load(fam, a.n, seed=a.seed)
+            sc = [o.scene for o in objs]
+        else:
+            sc = _trials.generate(fam, a.n, seed=a.seed * 1000 + fi)
         gen_s = time.perf_counter() - t0
         prog.update(1)
         retina = np.stack([s.retina for s in sc]).astype(np.float32)
         polys = [s.polygons for s in sc]
         fam_out = {"n": len(sc), "scene_seconds": gen_s}
+        if fam in REAL:
+            fam_out["graspable"] = float(np.mean([so.exhaustive_on_shape(o).sound for o in objs]))
         cmds = []
         for m in methods:
             prog.update(0, f"{fam}: {m}")
@@ -258,6 +280,9 @@ def main(argv=None):
             fam_out[m] = {"soundness": ok.mean(), "valid": valid.mean(), "empty_slot": empty.mean(),
                           "between": _between(polys, cmd, slot, valid, rcfg).mean(),
                           "seconds_per_grasp": secs / len(sc)}
+            if fam in REAL:
+                fam_out[m]["soundness_retina"] = fam_out[m]["soundness"]
+                fam_out[m]["soundness"] = real.sound_true(objs, cmd, rcfg).mean()
             cmds.append(cmd)
             if m not in result["compute"]:
                 flops, nbytes = baselines.flops_per_grasp(m, retina.shape[1:], rcfg)
@@ -266,9 +291,14 @@ def main(argv=None):
         prog.update(0, f"{fam}: trials ({engine})")
         t0 = time.perf_counter()
         allc = GraspCommand(*(np.concatenate([np.asarray(getattr(c, f)) for c in cmds]) for f in GraspCommand._fields))
-        res = _trials.run(polys * len(methods), allc, tcfg, engine=engine, workers=a.workers,
-                          devices=devices if engine == "mjx" else None,
-                          skip_unattempted=engine == "native")  # MJX: one batch shape, one compile
+        if fam in REAL:  # each object its own height and mass: native (module docstring)
+            t = real.trials(objs * len(methods), real.command_rows(allc), np.asarray(allc.valid, bool), tcfg)
+            res = argparse.Namespace(attempted=np.asarray(allc.valid, bool), **t)
+            fam_out["engine"] = "native"
+        else:
+            res = _trials.run(polys * len(methods), allc, tcfg, engine=engine, workers=a.workers,
+                              devices=devices if engine == "mjx" else None,
+                              skip_unattempted=engine == "native")  # MJX: one batch shape, one compile
         fam_out["trial_seconds"] = time.perf_counter() - t0
         fam_out["trials_simulated"] = int(res.attempted.sum())
         n = len(sc)
