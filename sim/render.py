@@ -1,21 +1,17 @@
 """Pictures of a grasp trial: PNG frames (before, grasp, lift) and an animated GIF, rendered offscreen.
 
-The trial is replayed in native MuJoCo on the same model and controls as ``sim.grasp_trials`` (the
-referee engine; MJX agrees with it on 95-98% of trials, sim/trials.py), recording every state, and
-drawn by ``mujoco.Renderer``.
+The trial is replayed in native MuJoCo on the very model, state and controls of
+``tectum.sim.trials.prepare`` (the referee engine; MJX agrees with it on 95-98% of trials,
+docs/measurements.md), recording every state, and drawn by ``mujoco.Renderer``.
 
-Headless rendering. On Linux with no display (``DISPLAY`` and ``WAYLAND_DISPLAY`` unset) and no
-``MUJOCO_GL`` chosen by the user, rendering uses EGL, which Mesa serves without a GPU or a screen
-(surfaceless platform, llvmpipe software rasteriser). Debian/Ubuntu packages: ``libegl1
-libegl-mesa0 libgl1-mesa-dri libopengl0`` (``.ci/run`` installs them). ``MUJOCO_GL`` is read when
-``mujoco`` is first imported, which ``sim`` does before this module runs, so ``_headless_gl`` points
-MuJoCo's context class at EGL itself; an explicit ``MUJOCO_GL`` (``egl``, ``osmesa``, ``glfw``) is
-always respected.
+Headless rendering: EGL, chosen by ``MUJOCO_GL=egl``, which ``tectum.sim`` sets before MuJoCo is first
+imported when there is no display and the user chose no backend (see ``tectum.sim``). Mesa serves EGL
+without a GPU or a screen (surfaceless platform, llvmpipe software rasteriser); Debian/Ubuntu packages:
+``libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0`` (``setup.sh`` installs them).
 """
 from __future__ import annotations
 
 import os
-import platform
 from pathlib import Path
 from typing import NamedTuple
 
@@ -33,21 +29,14 @@ _HAND_RGBA = (0.95, 0.55, 0.15, 1.0)
 _OBJECT_RGBA = ((0.75, 0.15, 0.15, 1.0), (0.15, 0.35, 0.75, 1.0), (0.2, 0.6, 0.25, 1.0))
 
 
-def _headless_gl():
-    """Make ``mujoco.Renderer`` use EGL when there is no display and the user chose no backend."""
-    if os.environ.get("MUJOCO_GL") or platform.system() != "Linux":
-        return
-    if os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"):
-        return
-    os.environ["MUJOCO_GL"] = "egl"
-    from mujoco.rendering.classic import gl_context
-
+def _renderer(model, height, width):
     try:
-        from mujoco.egl import GLContext
-    except ImportError as e:  # PyOpenGL already bound to another platform, or no libEGL
-        raise RuntimeError("headless rendering needs EGL (apt-get install libegl1 libegl-mesa0 "
-                           f"libgl1-mesa-dri libopengl0), or set MUJOCO_GL=osmesa: {e}") from None
-    gl_context.GLContext = GLContext
+        return mujoco.Renderer(model, height, width)
+    except Exception as e:  # no GL context: MuJoCo raises several types here, all of them a setup fault
+        raise RuntimeError(f"cannot render (MUJOCO_GL={os.environ.get('MUJOCO_GL')!r}): with no display, "
+                           "set MUJOCO_GL=egl before mujoco is first imported (importing tectum.sim first does "
+                           "it) and install EGL (apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri "
+                           f"libopengl0), or MUJOCO_GL=osmesa: {type(e).__name__}: {e}") from None
 
 
 class Trajectory(NamedTuple):
@@ -69,20 +58,19 @@ def simulate(objects, command, config: TrialConfig = TrialConfig()) -> Trajector
     Args:
       objects: list of CCW polygons ``[m, 2]`` (retina units = cm), as for ``sim.grasp_trials``.
       command: ``(x, y, theta, width)`` in cm and radians, or a ``GraspCommand`` of scalars.
+      config: ``TrialConfig``.
     Returns:
       ``Trajectory``.
     Raises:
       ValueError: bad objects (as ``grasp_trials``) or a command the hand cannot take.
     """
-    polys = trials._check_objects([objects], config)[0]
-    if hasattr(command, "theta"):
-        command = [float(np.asarray(getattr(command, k))) for k in ("x", "y", "theta", "width")]
-    cmd, ok = trials._commands(np.asarray(command, np.float64).reshape(1, 4), 1, config)
-    if not ok[0]:
-        raise ValueError(f"command {tuple(command)} is not finite or its width is outside (0, {config.max_opening}]")
-    model = trials._build([polys], config, cmd)[0]  # the very model grasp_trials steps (boxes cut along the grip)
-    qpos0 = trials._initial_qpos(model, cmd[0], config)
-    ctrl = trials._controls(cmd[0], config)
+    rows = command if hasattr(command, "theta") else np.asarray(command, np.float64).reshape(1, 4)
+    setup = trials.prepare([objects], rows, config)
+    if not setup.attempted[0]:
+        raise ValueError(f"command {tuple(setup.commands[0])} is declined (valid=False), not finite or its "
+                         f"width is outside (0, {config.max_opening}]")
+    # the very model, state and controls grasp_trials steps (boxes cut along the grip)
+    model, qpos0, ctrl, polys = setup.models[0], setup.qpos[0], setup.ctrl[0], setup.objects[0]
     data = mujoco.MjData(model)
     data.qpos[:] = qpos0
     data.ctrl[:] = ctrl[0]
@@ -97,7 +85,7 @@ def simulate(objects, command, config: TrialConfig = TrialConfig()) -> Trajector
     object_z = (qpos[:, z] - qpos[:1, z]) / world.CM
     closed = config.steps_descend + config.steps_settle + config.steps_close
     phases = {"before": 0, "grasp": closed, "lift": config.n_steps}
-    return Trajectory(model, qpos, object_z, phases, cmd[0], polys)
+    return Trajectory(model, qpos, object_z, phases, setup.commands[0], polys)
 
 
 def _colour(model, n_objects):
@@ -131,7 +119,6 @@ def render(traj: Trajectory, steps=None, width: int = 320, height: int = 240, di
            elevation: float = -30.0) -> np.ndarray:
     """Frames ``[n, height, width, 3]`` (uint8) of ``traj`` at ``steps`` (default: every 4th step and
     the last), from a camera looking at the objects obliquely to the hand's approach."""
-    _headless_gl()
     model = traj.model
     _colour(model, len(traj.objects))
     model.vis.headlight.ambient[:] = 0.45  # the model has no lights of its own
@@ -140,7 +127,7 @@ def render(traj: Trajectory, steps=None, width: int = 320, height: int = 240, di
         steps = list(range(0, len(traj.qpos), 4)) + ([len(traj.qpos) - 1] if (len(traj.qpos) - 1) % 4 else [])
     data = mujoco.MjData(model)
     cam = _camera(traj, distance, elevation)
-    renderer = mujoco.Renderer(model, height, width)
+    renderer = _renderer(model, height, width)
     try:
         out = []
         for t in steps:
