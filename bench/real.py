@@ -36,7 +36,7 @@ import numpy as np
 
 from bench import _common, baselines
 from tectum import GraspCommand, ReflexConfig
-from tectum.hand import footprint
+from tectum.hand import FINGER_TOL, INNER_MIN, PALM_TOL, SLOT_MIN, footprint
 from tectum.sim import objects as so
 from tectum.sim.trials import TrialConfig
 
@@ -196,6 +196,73 @@ def summarise(records, methods):
     return out
 
 
+def _features(rec, result, rcfg=ReflexConfig()):
+    """Shape features of a graspable object from its exhaustive pose: ``tight`` (the part held is at least
+    ``opening - 1`` across: under half a square spare a side), ``short`` (the part reaches less than
+    ``l / 2`` along the fingers, or starts beyond the first square: a fingertip grasp), ``wide`` (the whole
+    object's narrow side exceeds the opening: only a part can be held), ``few`` (< 50 sound poses)."""
+    ex = rec["exhaustive_on_shape"]
+    if "held_width" not in ex:  # records from before held_part: the object is reloaded (deterministic)
+        obj = so.load_object(rec["split"], rec["name"], result["seed"], cell=result.get("cell_cm", 1.0))
+        ex.update(_held_part(obj, np.asarray(ex["command"], float), rcfg))
+    return {"tight": ex["held_width"] >= ex["command"][3] - 1.0,
+            "short": ex["held_length"] < rcfg.finger_length / 2 or ex["held_from"] > 1.0,
+            "wide": rec["extent"][0] > rcfg.max_opening, "few": ex["n_sound"] < 50}
+
+
+def _why(rec, m="reflex"):
+    """Why method ``m`` did not hold a graspable object: declined (the veto's part), unsound, or physics."""
+    r = rec[m]
+    fp = r["retina_footprint"]
+    if not r["valid"]:
+        if max(fp["left"], fp["right"]) > FINGER_TOL or fp["palm"] > PALM_TOL:
+            why = "declined: finger or palm on the object (retina)"
+        elif fp["slot"] < SLOT_MIN or fp["inner"] < INNER_MIN:
+            why = "declined: slot or its inner half too empty (retina)"
+        else:
+            why = "declined: nothing graspable excited"
+        return why + (", forced command held" if rec.get("reflex_forced", {}).get("held") else "")
+    if not r["sound_true"]:
+        tf = r["true_footprint"]
+        return "issued, unsound on the true shape (" + ("finger/palm on it" if max(tf["left"], tf["right"], tf["palm"]) > 0.3 else "slot too empty") + ")"
+    return "issued, sound, failed in physics" + (" (blocked: landed on it)" if r["blocked"] else "")
+
+
+def failure_modes(result) -> str:
+    """Markdown: the reflex's failures on the graspable objects of ``result`` (a ``bench.real`` JSON),
+    by cause and shape feature, and where the exhaustive pose itself fails in physics."""
+    from collections import Counter
+
+    recs = result["records"]
+    g = [r for r in recs if r["exhaustive_on_shape"]["sound"]]
+    feats = {r["name"]: _features(r, result) for r in g}
+    s = result["summary"]
+    lines = [f"### {result['split']}: {len(recs)} objects, {len(g)} graspable (exhaustive search on the true shape)", "",
+             f"- reflex on graspable: sound {s['methods']['reflex']['graspable_sound']['rate']:.3f}, "
+             f"held {s['methods']['reflex']['graspable_held']['rate']:.3f}; on the rest declined or failing "
+             f"{s['methods']['reflex']['ungraspable_declined_or_failing']['rate']}",
+             f"- exhaustive pose (true shape) held in physics: {s['exhaustive_on_shape_held_given_graspable']['rate']:.3f}",
+             f"- calibration: withheld a command that would have held {s['calibration']['withheld_would_hold']['count']}"
+             f"/{s['calibration']['withheld_would_hold']['of']} declined; issued one that failed "
+             f"{s['calibration']['issued_fails']['count']}/{s['calibration']['issued_fails']['of']} issued", "",
+             "| feature of the graspable object | objects | reflex held | exhaustive pose held |", "|---|---|---|---|"]
+    for k, label in (("tight", "tight fit (< 0.5 spare a side)"), ("short", "short part / fingertip grasp"),
+                     ("wide", "wider than the opening overall"), ("few", "few sound poses (< 50)")):
+        sub = [r for r in g if feats[r["name"]][k]]
+        if sub:
+            lines.append(f"| {label} | {len(sub)} | {np.mean([r['reflex']['held'] for r in sub]):.2f} | "
+                         f"{np.mean([r['exhaustive_on_shape']['held'] for r in sub]):.2f} |")
+    causes = Counter(_why(r) for r in g if not r["reflex"]["held"])
+    lines += ["", "| why the reflex did not hold a graspable object | objects |", "|---|---|"]
+    lines += [f"| {c} | {n} |" for c, n in causes.most_common()]
+    bad = [r for r in g if not r["exhaustive_on_shape"]["held"]]
+    if bad:
+        kinds = Counter("+".join(k for k, v in feats[r["name"]].items() if v) or "none" for r in bad)
+        lines += ["", f"Exhaustive poses that failed in physics ({len(bad)}), by feature: "
+                  + ", ".join(f"{k} {n}" for k, n in kinds.most_common())]
+    return "\n".join(lines)
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--split", default="urdf_train", choices=so.TRAINING,
@@ -208,7 +275,14 @@ def main(argv=None):
     p.add_argument("--engine", choices=("native", "mjx"), default="native")
     p.add_argument("--time-box", type=float, default=None, help="seconds: stop after the chunk that passes it")
     p.add_argument("--json", default="out/real.json")
+    p.add_argument("--modes", nargs="+", metavar="JSON", default=None,
+                   help="print the failure modes (markdown) of finished runs' JSON and exit")
     a = p.parse_args(argv)
+    if a.modes:
+        import json
+        text = "\n\n".join(failure_modes(json.load(open(path))) for path in a.modes)
+        print(text)
+        return text
     _common.use_cache()
     if "reflex" in a.methods:
         a.methods = ["reflex"] + [m for m in a.methods if m != "reflex"]
