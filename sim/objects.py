@@ -523,7 +523,7 @@ def sound_on_shape(obj, commands, retina_shape=None, max_opening: float = 5.0, f
     """
     import shapely
 
-    from tectum.hand import parts, rect_polygon
+    from tectum.hand import parts
 
     geom = obj.shape if isinstance(obj, RealObject) else obj
     h, w = retina_shape or obj.retina.shape
@@ -532,12 +532,15 @@ def sound_on_shape(obj, commands, retina_shape=None, max_opening: float = 5.0, f
     l, fw = finger_length, finger_width
     ok = valid & np.all(np.isfinite(cmd), 1) & (cmd[:, 3] > 0) & (cmd[:, 3] <= max_opening + 1e-6)
     safe = np.where(ok[:, None], cmd, [0.0, 0.0, 0.0, 1.0])
-    areas = {k: np.zeros(len(cmd)) for k in ("slot", "inner", "left", "right", "palm")}
-    corners = []
-    for k in areas:
-        rects = np.stack([rect_polygon(t, (x, y), parts(wd, l, fw)[k]) for x, y, t, wd in safe])
-        areas[k] = shapely.area(shapely.intersection(geom, shapely.polygons(rects)))
-        corners.append(rects)
+    x, y, th = safe[:, 0:1], safe[:, 1:2], safe[:, 2:3]
+    u, n = np.stack([np.cos(th), np.sin(th)], -1), np.stack([-np.sin(th), np.cos(th)], -1)  # [n, 1, 2]
+    areas, corners = {}, []
+    for k, (s0, s1, t0, t1) in parts(safe[:, 3:4], l, fw).items():  # each [n, 1] or a float
+        ss = np.concatenate(np.broadcast_arrays(s0, s1, s1, s0, x), 1)[:, :4, None]  # CCW in (s, t)
+        tt = np.concatenate(np.broadcast_arrays(t0, t0, t1, t1, x), 1)[:, :4, None]
+        c = np.concatenate([x, y], 1)[:, None] + ss * u + tt * n  # [n, 4, 2]
+        areas[k] = shapely.area(shapely.intersection(geom, shapely.polygons(c)))
+        corners.append(c)
     c = np.concatenate(corners, 1)
     inside = np.all((c[..., 0] >= 0) & (c[..., 0] <= w) & (c[..., 1] >= 0) & (c[..., 1] <= h), 1)
     verdict = ok & _verdict(**areas, inside=inside, width=safe[:, 3], l=l, fw=fw)

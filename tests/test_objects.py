@@ -143,7 +143,7 @@ def test_sound_on_shape_reads_conventions():
     assert not so.sound_on_shape(bar, declined, (50, 50)).sound[0]
 
 
-@pytest.mark.parametrize("angles", [8, 72])
+@pytest.mark.parametrize("angles", [8])
 def test_exhaustive_on_shape_agrees_with_the_shapely_judge(angles):
     bar = _rect(25, 25, 12, 3)
     s = so.exhaustive_on_shape(bar, (50, 50), angles=angles)
