@@ -305,9 +305,14 @@ def main(argv=None):
         objs = []
         for i in order[start:start + a.chunk]:
             try:
-                objs.append(so.load_object(a.split, names[i], a.seed, cell=a.cell))
+                obj = so.load_object(a.split, names[i], a.seed, cell=a.cell)
             except ValueError as e:  # does not fit the retina with the hand round it
                 result["skipped"].append({"name": names[i], "reason": str(e)})
+                continue
+            if len(obj.polygons) > tcfg.max_objects:  # a silhouette in pieces: each piece a body in the trials
+                result["skipped"].append({"name": names[i], "reason": f"{len(obj.polygons)} separate pieces"})
+                continue
+            objs.append(obj)
         if objs:
             result["records"] += evaluate_chunk(objs, a.methods, jax.random.fold_in(key, start), rcfg, tcfg, a.engine)
         result["summary"] = summarise(result["records"], a.methods)
