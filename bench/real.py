@@ -263,6 +263,46 @@ def failure_modes(result) -> str:
     return "\n".join(lines)
 
 
+def figure(result, path, k=12):
+    """A grid of ``k`` graspable objects of ``result`` (reflex failures first): the retina, the true
+    outline, the reflex's command (orange; grey dashed where declined) and the exhaustive pose (green)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from tectum import plot
+
+    g = [r for r in result["records"] if r["exhaustive_on_shape"]["sound"]]
+    pick = ([r for r in g if not r["reflex"]["held"]] + [r for r in g if r["reflex"]["held"]])[:k]
+    cols = 4
+    fig, axes = plt.subplots((len(pick) + cols - 1) // cols, cols, figsize=(3 * cols, 3.1 * ((len(pick) + cols - 1) // cols)),
+                             squeeze=False)
+    for ax, r in zip(axes.ravel(), pick):
+        obj = so.load_object(r["split"], r["name"], result["seed"], cell=result.get("cell_cm", 1.0))
+        plot.retina(ax, obj.retina)
+        for ring in obj.polygons + obj.holes:
+            ax.plot(*np.vstack([ring, ring[:1]]).T, color="tab:blue", lw=0.8)
+        ex = np.asarray(r["exhaustive_on_shape"]["command"], float)
+        plot.hand(ax, GraspCommand(*ex, 0.0, True), colour="tab:green", alpha=0.5)
+        rc = np.asarray(r["reflex"]["command"], float)
+        if np.all(np.isfinite(rc)):
+            plot.hand(ax, GraspCommand(*rc, 0.0, True), colour="tab:orange" if r["reflex"]["valid"] else "0.6",
+                      alpha=0.7 if r["reflex"]["valid"] else 0.4)
+        c = np.mean(np.concatenate(obj.polygons), 0)
+        ax.set_xlim(c[0] - 11, c[0] + 11)
+        ax.set_ylim(c[1] - 11, c[1] + 11)
+        state = "held" if r["reflex"]["held"] else ("declined" if not r["reflex"]["valid"] else "failed")
+        ax.set_title(f"{r['name'][-24:]}: reflex {state}, exh. {'held' if r['exhaustive_on_shape']['held'] else 'dropped'}",
+                     fontsize=7)
+        ax.tick_params(labelsize=6)
+    for ax in axes.ravel()[len(pick):]:
+        ax.axis("off")
+    fig.suptitle(f"{result['split']}: reflex (orange; grey = declined) and the exhaustive pose on the true shape (green)",
+                 fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--split", default="urdf_train", choices=so.TRAINING,
@@ -277,7 +317,11 @@ def main(argv=None):
     p.add_argument("--json", default="out/real.json")
     p.add_argument("--modes", nargs="+", metavar="JSON", default=None,
                    help="print the failure modes (markdown) of finished runs' JSON and exit")
+    p.add_argument("--figure", default=None, metavar="PNG", help="with --modes: draw the first JSON's objects here")
     a = p.parse_args(argv)
+    if a.modes and a.figure:
+        import json
+        figure(json.load(open(a.modes[0])), a.figure)
     if a.modes:
         import json
         text = "\n\n".join(failure_modes(json.load(open(path))) for path in a.modes)
