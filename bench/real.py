@@ -36,7 +36,7 @@ import numpy as np
 
 from bench import _common, baselines
 from tectum import GraspCommand, ReflexConfig
-from tectum.hand import footprint
+from tectum.hand import FINGER_TOL, INNER_MIN, PALM_TOL, SLOT_MIN, footprint
 from tectum.sim import objects as so
 from tectum.sim.trials import TrialConfig
 
@@ -62,18 +62,52 @@ def commands(method, retina, key, cfg=ReflexConfig(), chunk=16):
     return GraspCommand(*(np.concatenate([getattr(p, k) for p in parts])[:n] for k in GraspCommand._fields))
 
 
-def _rows(cmd):
+def command_rows(cmd):
+    """``[n, 4]`` float64 rows (x, y, theta, width) of a ``GraspCommand``."""
     return np.stack([cmd.x, cmd.y, cmd.theta, cmd.width], 1).astype(np.float64)
 
 
 def trials(objs, rows, attempted, tcfg, engine="native"):
-    """``(held [n], lift [n], blocked [n])``: ``sim.objects.grasp_trials`` on the attempted rows only."""
-    held, lift, blocked = np.zeros(len(objs), bool), np.zeros(len(objs)), np.zeros(len(objs), bool)
+    """``{success, lift, stable, blocked}`` (``[n]`` each): ``sim.objects.grasp_trials`` (each object
+    with its own height and mass) on the attempted rows only; the others fail, are not simulated,
+    and have ``lift`` 0."""
+    n = len(objs)
+    attempted = np.asarray(attempted, bool) & np.all(np.isfinite(rows), 1)
+    out = {"success": np.zeros(n, bool), "lift": np.zeros(n), "stable": np.ones(n, bool), "blocked": np.zeros(n, bool)}
     idx = np.flatnonzero(attempted)
     if len(idx):
         res = so.grasp_trials([objs[i] for i in idx], rows[idx], tcfg, engine=engine)
-        held[idx], lift[idx], blocked[idx] = res.success, res.lift, res.blocked & res.attempted
-    return held, lift, blocked
+        out["success"][idx], out["lift"][idx], out["stable"][idx] = res.success, res.lift, res.stable
+        out["blocked"][idx] = res.blocked & res.attempted
+    return out
+
+
+def sound_true(objs, cmd, rcfg=ReflexConfig()):
+    """``[n]`` bool: ``cmd`` (a ``GraspCommand`` ``[n]``) valid and sound on each object's true shape."""
+    rows, valid = command_rows(cmd), np.asarray(cmd.valid, bool)
+    return valid & np.array([so.sound_on_shape(o, rows[i:i + 1], max_opening=rcfg.max_opening,
+                                               finger_length=rcfg.finger_length,
+                                               finger_width=rcfg.finger_width).sound[0] for i, o in enumerate(objs)])
+
+
+def _held_part(obj, command, rcfg):
+    """What the slot holds at ``command``: the object's extent across the slot (``held_width``: a tight
+    fit when near the opening) and along it (``held_length``: from ``held_from`` to ``held_to``, in the
+    hand frame's ``s``; a short part when much under the finger length)."""
+    import shapely
+
+    from tectum.hand import parts, rect_polygon
+
+    x, y, th, w = command
+    slot = shapely.Polygon(rect_polygon(th, (x, y), parts(w, rcfg.finger_length, rcfg.finger_width)["slot"]))
+    inside = obj.shape.intersection(slot)
+    if inside.is_empty:
+        return {}
+    pts = np.concatenate([np.asarray(g.exterior.coords) for g in getattr(inside, "geoms", [inside]) if g.geom_type == "Polygon"])
+    d = pts - [x, y]
+    s_, t_ = d @ [math.cos(th), math.sin(th)], d @ [-math.sin(th), math.cos(th)]
+    return {"held_width": float(t_.max() - t_.min()), "held_length": float(s_.max() - s_.min()),
+            "held_from": float(s_.min()), "held_to": float(s_.max())}
 
 
 def _extent(obj):
@@ -91,23 +125,26 @@ def evaluate_chunk(objs, methods, key, rcfg, tcfg, engine="native"):
                                      finger_width=rcfg.finger_width) for o in objs]
     ex_rows = np.stack([s.command for s in search])
     ex_ok = np.array([s.sound for s in search])
-    held, lift, _ = trials(objs, np.nan_to_num(ex_rows), ex_ok, tcfg, engine)
-    for r, s, h, li in zip(recs, search, held, lift):
+    t = trials(objs, ex_rows, ex_ok, tcfg, engine)
+    for o, r, s, h, li in zip(objs, recs, search, t["success"], t["lift"]):
         r["exhaustive_on_shape"] = {"sound": s.sound, "n_sound": s.n_sound, "command": s.command,
-                                    "score": s.score, "held": bool(h), "lift": float(li)}
+                                    "score": s.score, "held": bool(h), "lift": float(li),
+                                    **(_held_part(o, s.command, rcfg) if s.sound else {})}
     for m in methods:
         cmd = commands(m, retina, key, rcfg)
-        rows, valid = _rows(cmd), np.asarray(cmd.valid, bool)
+        rows, valid = command_rows(cmd), np.asarray(cmd.valid, bool)
         ok_r, fp_r = (jax.tree_util.tree_map(np.asarray, v) for v in
                       _retina_footprint(jnp.asarray(retina), GraspCommand(*(jnp.asarray(v) for v in cmd))))
         shape_fp = [so.sound_on_shape(o, rows[i:i + 1], max_opening=rcfg.max_opening,
                                       finger_length=rcfg.finger_length, finger_width=rcfg.finger_width)
                     for i, o in enumerate(objs)]
         finite = np.all(np.isfinite(rows), 1)
-        held, lift, blocked = trials(objs, np.nan_to_num(rows), valid & finite, tcfg, engine)
+        t = trials(objs, rows, valid, tcfg, engine)
+        held, lift, blocked = t["success"], t["lift"], t["blocked"]
         if m == "reflex":
             declined = ~valid & finite
-            f_held, f_lift, f_blocked = trials(objs, np.nan_to_num(rows), declined, tcfg, engine)
+            t = trials(objs, rows, declined, tcfg, engine)
+            f_held, f_lift, f_blocked = t["success"], t["lift"], t["blocked"]
         for i, r in enumerate(recs):
             sf = shape_fp[i]
             r[m] = {"command": rows[i], "valid": bool(valid[i]), "strength": float(cmd.strength[i]),
@@ -159,6 +196,113 @@ def summarise(records, methods):
     return out
 
 
+def _features(rec, result, rcfg=ReflexConfig()):
+    """Shape features of a graspable object from its exhaustive pose: ``tight`` (the part held is at least
+    ``opening - 1`` across: under half a square spare a side), ``short`` (the part reaches less than
+    ``l / 2`` along the fingers, or starts beyond the first square: a fingertip grasp), ``wide`` (the whole
+    object's narrow side exceeds the opening: only a part can be held), ``few`` (< 50 sound poses)."""
+    ex = rec["exhaustive_on_shape"]
+    if "held_width" not in ex:  # records from before held_part: the object is reloaded (deterministic)
+        obj = so.load_object(rec["split"], rec["name"], result["seed"], cell=result.get("cell_cm", 1.0))
+        ex.update(_held_part(obj, np.asarray(ex["command"], float), rcfg))
+    return {"tight": ex["held_width"] >= ex["command"][3] - 1.0,
+            "short": ex["held_length"] < rcfg.finger_length / 2 or ex["held_from"] > 1.0,
+            "wide": rec["extent"][0] > rcfg.max_opening, "few": ex["n_sound"] < 50}
+
+
+def _why(rec, m="reflex"):
+    """Why method ``m`` did not hold a graspable object: declined (the veto's part), unsound, or physics."""
+    r = rec[m]
+    fp = r["retina_footprint"]
+    if not r["valid"]:
+        if max(fp["left"], fp["right"]) > FINGER_TOL or fp["palm"] > PALM_TOL:
+            why = "declined: finger or palm on the object (retina)"
+        elif fp["slot"] < SLOT_MIN or fp["inner"] < INNER_MIN:
+            why = "declined: slot or its inner half too empty (retina)"
+        else:
+            why = "declined: nothing graspable excited"
+        return why + (", forced command held" if rec.get("reflex_forced", {}).get("held") else "")
+    if not r["sound_true"]:
+        tf = r["true_footprint"]
+        return "issued, unsound on the true shape (" + ("finger/palm on it" if max(tf["left"], tf["right"], tf["palm"]) > 0.3 else "slot too empty") + ")"
+    return "issued, sound, failed in physics" + (" (blocked: landed on it)" if r["blocked"] else "")
+
+
+def failure_modes(result) -> str:
+    """Markdown: the reflex's failures on the graspable objects of ``result`` (a ``bench.real`` JSON),
+    by cause and shape feature, and where the exhaustive pose itself fails in physics."""
+    from collections import Counter
+
+    recs = result["records"]
+    g = [r for r in recs if r["exhaustive_on_shape"]["sound"]]
+    feats = {r["name"]: _features(r, result) for r in g}
+    s = result["summary"]
+    lines = [f"### {result['split']}: {len(recs)} objects, {len(g)} graspable (exhaustive search on the true shape)", "",
+             f"- reflex on graspable: sound {s['methods']['reflex']['graspable_sound']['rate']:.3f}, "
+             f"held {s['methods']['reflex']['graspable_held']['rate']:.3f}; on the rest declined or failing "
+             f"{s['methods']['reflex']['ungraspable_declined_or_failing']['rate']}",
+             f"- exhaustive pose (true shape) held in physics: {s['exhaustive_on_shape_held_given_graspable']['rate']:.3f}",
+             f"- calibration: withheld a command that would have held {s['calibration']['withheld_would_hold']['count']}"
+             f"/{s['calibration']['withheld_would_hold']['of']} declined; issued one that failed "
+             f"{s['calibration']['issued_fails']['count']}/{s['calibration']['issued_fails']['of']} issued", "",
+             "| feature of the graspable object | objects | reflex held | exhaustive pose held |", "|---|---|---|---|"]
+    for k, label in (("tight", "tight fit (< 0.5 spare a side)"), ("short", "short part / fingertip grasp"),
+                     ("wide", "wider than the opening overall"), ("few", "few sound poses (< 50)")):
+        sub = [r for r in g if feats[r["name"]][k]]
+        if sub:
+            lines.append(f"| {label} | {len(sub)} | {np.mean([r['reflex']['held'] for r in sub]):.2f} | "
+                         f"{np.mean([r['exhaustive_on_shape']['held'] for r in sub]):.2f} |")
+    causes = Counter(_why(r) for r in g if not r["reflex"]["held"])
+    lines += ["", "| why the reflex did not hold a graspable object | objects |", "|---|---|"]
+    lines += [f"| {c} | {n} |" for c, n in causes.most_common()]
+    bad = [r for r in g if not r["exhaustive_on_shape"]["held"]]
+    if bad:
+        kinds = Counter("+".join(k for k, v in feats[r["name"]].items() if v) or "none" for r in bad)
+        lines += ["", f"Exhaustive poses that failed in physics ({len(bad)}), by feature: "
+                  + ", ".join(f"{k} {n}" for k, n in kinds.most_common())]
+    return "\n".join(lines)
+
+
+def figure(result, path, k=12):
+    """A grid of ``k`` graspable objects of ``result`` (reflex failures first): the retina, the true
+    outline, the reflex's command (orange; grey dashed where declined) and the exhaustive pose (green)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from tectum import plot
+
+    g = [r for r in result["records"] if r["exhaustive_on_shape"]["sound"]]
+    pick = ([r for r in g if not r["reflex"]["held"]] + [r for r in g if r["reflex"]["held"]])[:k]
+    cols = 4
+    fig, axes = plt.subplots((len(pick) + cols - 1) // cols, cols, figsize=(3 * cols, 3.1 * ((len(pick) + cols - 1) // cols)),
+                             squeeze=False)
+    for ax, r in zip(axes.ravel(), pick):
+        obj = so.load_object(r["split"], r["name"], result["seed"], cell=result.get("cell_cm", 1.0))
+        plot.retina(ax, obj.retina)
+        for ring in obj.polygons + obj.holes:
+            ax.plot(*np.vstack([ring, ring[:1]]).T, color="tab:blue", lw=0.8)
+        ex = np.asarray(r["exhaustive_on_shape"]["command"], float)
+        plot.hand(ax, GraspCommand(*ex, 0.0, True), colour="tab:green", alpha=0.5)
+        rc = np.asarray(r["reflex"]["command"], float)
+        if np.all(np.isfinite(rc)):
+            plot.hand(ax, GraspCommand(*rc, 0.0, True), colour="tab:orange" if r["reflex"]["valid"] else "0.6",
+                      alpha=0.7 if r["reflex"]["valid"] else 0.4)
+        c = np.mean(np.concatenate(obj.polygons), 0)
+        ax.set_xlim(c[0] - 11, c[0] + 11)
+        ax.set_ylim(c[1] - 11, c[1] + 11)
+        state = "held" if r["reflex"]["held"] else ("declined" if not r["reflex"]["valid"] else "failed")
+        ax.set_title(f"{r['name'][-24:]}: reflex {state}, exh. {'held' if r['exhaustive_on_shape']['held'] else 'dropped'}",
+                     fontsize=7)
+        ax.tick_params(labelsize=6)
+    for ax in axes.ravel()[len(pick):]:
+        ax.axis("off")
+    fig.suptitle(f"{result['split']}: reflex (orange; grey = declined) and the exhaustive pose on the true shape (green)",
+                 fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--split", default="urdf_train", choices=so.TRAINING,
@@ -171,7 +315,18 @@ def main(argv=None):
     p.add_argument("--engine", choices=("native", "mjx"), default="native")
     p.add_argument("--time-box", type=float, default=None, help="seconds: stop after the chunk that passes it")
     p.add_argument("--json", default="out/real.json")
+    p.add_argument("--modes", nargs="+", metavar="JSON", default=None,
+                   help="print the failure modes (markdown) of finished runs' JSON and exit")
+    p.add_argument("--figure", default=None, metavar="PNG", help="with --modes: draw the first JSON's objects here")
     a = p.parse_args(argv)
+    if a.modes and a.figure:
+        import json
+        figure(json.load(open(a.modes[0])), a.figure)
+    if a.modes:
+        import json
+        text = "\n\n".join(failure_modes(json.load(open(path))) for path in a.modes)
+        print(text)
+        return text
     _common.use_cache()
     if "reflex" in a.methods:
         a.methods = ["reflex"] + [m for m in a.methods if m != "reflex"]
@@ -194,9 +349,14 @@ def main(argv=None):
         objs = []
         for i in order[start:start + a.chunk]:
             try:
-                objs.append(so.load_object(a.split, names[i], a.seed, cell=a.cell))
+                obj = so.load_object(a.split, names[i], a.seed, cell=a.cell)
             except ValueError as e:  # does not fit the retina with the hand round it
                 result["skipped"].append({"name": names[i], "reason": str(e)})
+                continue
+            if len(obj.polygons) > tcfg.max_objects:  # a silhouette in pieces: each piece a body in the trials
+                result["skipped"].append({"name": names[i], "reason": f"{len(obj.polygons)} separate pieces"})
+                continue
+            objs.append(obj)
         if objs:
             result["records"] += evaluate_chunk(objs, a.methods, jax.random.fold_in(key, start), rcfg, tcfg, a.engine)
         result["summary"] = summarise(result["records"], a.methods)
