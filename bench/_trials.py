@@ -12,10 +12,11 @@ This wraps ``sim.trials`` (its protocol, model and outcome are untouched; the st
   are the unsharded run's. The batch is padded with copies of its last trial to a multiple of the
   device count; the padding is dropped from the result.
 
-Multi-host: the same code runs under ``jax.distributed.initialize()`` on every host; pass
-``devices=jax.devices()`` (all hosts' devices, the mesh spans them) and feed each process the full
-command batch (every process builds the same global arrays; ``jax.make_array_from_process_local_data``
-would let each host build only its part).
+Several processes (hosts, or one process a GPU; ``bench.distributed``): every process calls ``run``
+together (SPMD) with its own part of the trials and ``devices=jax.devices()`` (every process's);
+``tectum.shard.global_batch`` pads each part to one common length and assembles the global arrays with
+``jax.make_array_from_process_local_data``, and each process gets back its own trials' results
+(``tectum.shard.local_rows``). No model crosses a host.
 """
 from __future__ import annotations
 
@@ -28,11 +29,12 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
+from tectum.shard import global_batch, local_rows
 from tectum.sim import scenes as sim_scenes
 from tectum.sim import trials as st
 from tectum.sim.trials import TrialConfig, TrialResult
 
-__all__ = ["build", "run", "generate", "mesh", "sharded_call"]
+__all__ = ["build", "prepared", "run", "generate", "mesh", "sharded_call"]
 
 
 def _build_one(args):
@@ -61,6 +63,18 @@ def build(objects, thetas, cfg=TrialConfig(), workers=1):
     return [_build_one(j) for j in jobs]
 
 
+def prepared(objects, commands, cfg=TrialConfig(), workers=1):
+    """``(models, qpos [n, nq], ctrl [n, steps, 6])`` of every trial, as ``sim.grasp_trials`` steps
+    them (an unattempted command's hand parked off the table), for programs that time the stepping."""
+    objects = st._check_objects(objects, cfg)
+    if isinstance(commands, tuple) and hasattr(commands, "theta"):
+        commands = jax.tree_util.tree_map(np.asarray, commands)
+    cmd, _ = st._commands(commands, len(objects), cfg)
+    models = build(objects, cmd[:, 2], cfg, workers)
+    qpos = np.stack([st._initial_qpos(m, c, cfg) for m, c in zip(models, cmd)])
+    return models, qpos, np.stack([st._controls(c, cfg) for c in cmd])
+
+
 def mesh(devices=None) -> Mesh:
     """A 1-D mesh ``("trials",)`` over ``devices`` (default: every local device)."""
     devices = jax.local_devices() if devices is None else list(devices)
@@ -76,22 +90,22 @@ def _sharded_program(cfg, m):
 
 
 def sharded_call(models, qpos, ctrl, cfg, m):
-    """``(program, args, n)``: the sharded MJX program for mesh ``m`` and its arguments, the batch
-    padded with copies of its last trial to a multiple of the device count (``n`` real trials)."""
-    n = len(models)
-    k = m.devices.size
-    idx = np.concatenate([np.arange(n), np.full((-n) % k, n - 1, int)])
+    """``(program, args, n)``: the sharded MJX program for mesh ``m`` and its arguments, this
+    process's ``n`` trials padded with copies of its last trial (``tectum.shard.global_batch``; with
+    several processes every one calls this together). Read the results with ``local_rows(out, n)``."""
     sh, rep = NamedSharding(m, P("trials")), NamedSharding(m, P())
-    put = lambda a: jax.device_put(jnp.asarray(a, jnp.float32), sh)
-    fields = {f: put(np.stack([getattr(models[i], f) for i in idx])) for f in st._BATCHED}
-    base = jax.device_put(st._base_model(cfg), rep)
-    pairs = jax.device_put(jnp.asarray(st._hand_box_pairs(models[0], cfg)), rep)
-    return _sharded_program(cfg, m), (base, pairs, fields, put(qpos[idx]), put(ctrl[idx])), n
+    f32 = lambda a: np.asarray(a, np.float32)
+    local = ({f: f32(np.stack([getattr(x, f) for x in models])) for f in st._BATCHED}, f32(qpos), f32(ctrl))
+    (fields, q, c), n = global_batch(local, sh, fill="edge")
+    host = lambda a: jax.device_put(np.asarray(a), rep)  # from the host: no device-to-device copy across hosts
+    base = jax.tree_util.tree_map(host, st._base_model(cfg))
+    pairs = host(st._hand_box_pairs(models[0], cfg))
+    return _sharded_program(cfg, m), (base, pairs, fields, q, c), n
 
 
 def _run_mjx_sharded(models, qpos, ctrl, cfg, m):
     program, args, n = sharded_call(models, qpos, ctrl, cfg, m)
-    return tuple(np.asarray(o)[:n] for o in program(*args))
+    return local_rows(tuple(program(*args)), n)
 
 
 def run(objects, commands, cfg=TrialConfig(), engine="mjx", devices=None, skip_unattempted=True, workers=1):
@@ -102,7 +116,8 @@ def run(objects, commands, cfg=TrialConfig(), engine="mjx", devices=None, skip_u
       commands: ``[n, 4]`` or a ``GraspCommand`` with leaves ``[n]``.
       engine: ``"mjx"`` or ``"native"``.
       devices: for MJX, shard over these (default: every local device; one device runs unsharded,
-        exactly ``sim.trials``' program).
+        exactly ``sim.trials``' program; ``jax.devices()`` in a multi-process run, where every process
+        calls ``run`` together with its own trials, at least one each).
       skip_unattempted: trials whose command is not attempted (invalid, non-finite, out of range) are
         not simulated; they fail, as ``sim.grasp_trials`` would have them (it parks the hand off the
         table). Their ``lift`` is 0 and ``stable`` True.
@@ -116,6 +131,14 @@ def run(objects, commands, cfg=TrialConfig(), engine="mjx", devices=None, skip_u
     cmd, attempted = st._commands(commands, n, cfg)
     sel = np.flatnonzero(attempted) if skip_unattempted else np.arange(n)
     out = _empty(n, cfg)
+    forced = False
+    m = mesh(devices) if engine == "mjx" else None
+    if m is not None and len({d.process_index for d in m.devices.flat}) > 1:
+        if n == 0:
+            raise ValueError(f"process {jax.process_index()} has no trials: every process needs one")
+        forced = len(sel) == 0
+        if forced:  # every process joins the sharded program: one unattempted trial, result dropped
+            sel = np.arange(1)
     if len(sel) == 0:
         return out._replace(attempted=attempted)
     sub_models = build([objects[i] for i in sel], cmd[sel, 2], cfg, workers)
@@ -124,11 +147,12 @@ def run(objects, commands, cfg=TrialConfig(), engine="mjx", devices=None, skip_u
     if engine == "native":
         raw = st._run_native(sub_models, qpos, ctrl, cfg)
     elif engine == "mjx":
-        m = mesh(devices)
         raw = (st._run_mjx(sub_models, qpos, ctrl, cfg) if m.devices.size == 1
                else _run_mjx_sharded(sub_models, qpos, ctrl, cfg, m))
     else:
         raise ValueError(f"engine must be 'mjx' or 'native', got {engine!r}")
+    if forced:
+        return out._replace(attempted=attempted)
     res = st._outcome([objects[i] for i in sel], qpos, *raw, attempted[sel], cfg)
     merged = {}
     for f in TrialResult._fields:

@@ -353,7 +353,7 @@ def _base_model(cfg):
     every batch, since its numpy (trace-time) fields key the compiled program."""
     m = world.build([], cfg)
     m.geom_sameframe[:] = 0
-    return mjx.put_model(m)
+    return mjx.put_model(m, device=jax.local_devices()[0])  # MJX picks jax.devices()[0]: another process's, in a multi-process run
 
 
 def _run_mjx(models, qpos, ctrl, cfg):

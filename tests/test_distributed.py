@@ -1,0 +1,78 @@
+"""Two CPU processes on JAX's distributed runtime (a coordinator on the loopback address,
+``bench.distributed``), each holding part of a batch: the gathered reflex commands and MJX trial
+outcomes equal one process's. Slow: each process compiles its own programs (JAX's persistent cache is
+written by process 0 only)."""
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+POS_TOL = 1e-4  # float32 retina units: the sharded reflex against the plain one (tests/test_sharding.py)
+LIFT_TOL = 0.5  # cm: MJX against itself at another batch width (tests/test_bench.py)
+
+# Both processes: the same scenes; process 0 holds the first 5 retinas and 3 trials, process 1 the rest
+# (unequal parts, so the padding to a common length is exercised).
+WORKER = textwrap.dedent("""
+    import json, os, sys
+    from bench.distributed import initialize
+    assert initialize()
+    import jax, numpy as np
+    import tectum
+    from bench import _trials
+    from tectum.shard import all_rows, reflex_local
+    from tectum.sim.trials import TrialConfig
+    assert jax.process_count() == 2 and len(jax.devices()) == 2 * jax.local_device_count()
+    p = jax.process_index()
+    sc = _trials.generate("bar", 3, seed=3) + _trials.generate("two", 4, seed=3)
+    retina = np.stack([s.retina for s in sc] + [np.zeros((50, 50))]).astype(np.float32)  # 8, one empty
+    r_part = retina[:5] if p == 0 else retina[5:]
+    cmd = all_rows(reflex_local(r_part))
+    t_part = slice(0, 3) if p == 0 else slice(3, 7)
+    objs = [s.polygons for s in sc][t_part]
+    tcmd = jax.tree_util.tree_map(lambda a: np.asarray(a)[:7][t_part], cmd)
+    res = all_rows(_trials.run(objs, tcmd, TrialConfig(), devices=jax.devices(), skip_unattempted=False))
+    if p == 0:
+        with open(os.environ["TECTUM_TEST_OUT"], "w") as fh:
+            json.dump({"cmd": {k: np.asarray(v).tolist() for k, v in cmd._asdict().items()},
+                       "success": res.success.tolist(), "lift": res.lift.tolist(),
+                       "devices": [str(d) for d in jax.devices()]}, fh)
+""")
+
+
+@pytest.mark.slow
+def test_two_processes_equal_one(tmp_path):
+    import jax
+
+    import tectum
+    from bench import _trials
+    from tectum.sim.trials import TrialConfig
+
+    out = tmp_path / "two.json"
+    env = dict(os.environ, JAX_PLATFORMS="cpu", TECTUM_TEST_OUT=str(out), PYTHONPATH=ROOT,
+               JAX_COMPILATION_CACHE_DIR=os.path.expanduser("~/.cache/tectum-jax"),
+               JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="1")
+    env.pop("XLA_FLAGS", None)
+    proc = subprocess.run([sys.executable, "-m", "bench.distributed", "-n", "2", "--timeout", "900", "--",
+                           sys.executable, "-c", WORKER], cwd=ROOT, env=env, capture_output=True, text=True,
+                          timeout=960)
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    two = json.loads(out.read_text())
+    assert len(two["devices"]) == 2
+
+    sc = _trials.generate("bar", 3, seed=3) + _trials.generate("two", 4, seed=3)
+    retina = np.stack([s.retina for s in sc] + [np.zeros((50, 50))]).astype(np.float32)
+    one = jax.tree_util.tree_map(np.asarray, tectum.reflex(retina))
+    assert two["cmd"]["valid"] == one.valid.tolist()
+    assert not one.valid[-1] and one.valid[:7].all()
+    for f in ("x", "y", "theta", "width", "strength"):
+        np.testing.assert_allclose(two["cmd"][f], getattr(one, f), rtol=1e-6, atol=POS_TOL, err_msg=f)
+    ref = _trials.run([s.polygons for s in sc], jax.tree_util.tree_map(lambda a: a[:7], one), TrialConfig(),
+                      devices=jax.local_devices()[:1], skip_unattempted=False)
+    assert two["success"] == ref.success.tolist()
+    assert ref.success.sum() >= 4, "the reflex grasps most bars and pairs: a trivial all-fail would agree"
+    assert np.nanmax(np.abs(np.array(two["lift"], float) - ref.lift)) <= LIFT_TOL
