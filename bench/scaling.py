@@ -118,29 +118,33 @@ class _Reflex:
 
 
 class _Trials:
-    """MJX grasp trials of the ``sim.scenes`` families with the reflex's commands (models built once,
-    each process its own)."""
+    """MJX grasp trials of the ``sim.scenes`` graspable families with the reflex's commands (models
+    built once, each process its own); the items are attempted trials (``tectum.sim.trials.prepare``)."""
     unit = "trials"
 
     def __init__(self, jax, n_local, seed, workers=1):
         import tectum
         from bench import _trials
         from tectum.sim import scenes as sim_scenes
-        from tectum.sim.trials import TrialConfig
-        self.cfg = TrialConfig()
+        from tectum.sim import trials
         fams = list(sim_scenes.GRASPABLE)
-        per = -(-n_local // len(fams))
+        want = n_local + n_local // 4 + 4  # the reflex declines a few: prepare enough to attempt n_local
+        per = -(-want // len(fams))
         base = seed + 1000 * jax.process_index()
-        sc = [s for i, f in enumerate(fams) for s in _trials.generate(f, per, seed=base + i)][:n_local]
+        sc = [s for i, f in enumerate(fams) for s in _trials.generate(f, per, seed=base + i)]
+        sc = [sc[i] for i in np.random.default_rng(base).permutation(len(sc))[:want]]
         cmd = jax.tree_util.tree_map(np.asarray, tectum.reflex(np.stack([s.retina for s in sc]).astype(np.float32)))
-        self.models, self.qpos, self.ctrl = _trials.prepared([s.polygons for s in sc], cmd, self.cfg, workers)
-        self.source = "sim.scenes graspable families, reflex commands"
+        self.setup = trials.prepare([s.polygons for s in sc], cmd, trials.TrialConfig(), workers)
+        if len(self.setup.index) < n_local:
+            raise SystemExit(f"only {len(self.setup.index)} of {want} commands attempted; {n_local} needed")
+        self.source = "sim.scenes graspable families (shuffled), reflex commands"
 
     def prepare(self, jax, devices, n_local):
-        from bench import _trials
-        program, args, _ = _trials.sharded_call(self.models[:n_local], self.qpos[:n_local], self.ctrl[:n_local],
-                                                self.cfg, _trials.mesh(devices))
-        return program, args
+        from tectum.sim import trials
+        s = self.setup
+        head = s._replace(index=s.index[:n_local], models=s.models[:n_local], qpos=s.qpos[:n_local],
+                          ctrl=s.ctrl[:n_local])
+        return trials.mjx_program(head, devices)
 
 
 def _measure(jax, work, counts, sizes, repeats, progress):

@@ -27,6 +27,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from tectum.config import ReflexConfig
 from tectum.motor import GraspCommand
+from tectum.reflex import batched_reflex, check_retina
 
 __all__ = ["batch_sharding", "reflex_sharded", "reflex_program", "reflex_local", "global_batch", "local_rows",
            "all_rows"]
@@ -46,10 +47,8 @@ def batch_sharding(devices=None, axis: str = "batch") -> NamedSharding:
 
 @functools.lru_cache(maxsize=None)
 def _program(mesh: Mesh):
-    from tectum.reflex import _reflex
-
     spec = PartitionSpec(*mesh.axis_names)
-    return jax.jit(_shard_map(lambda r, c: _reflex(r, c), mesh=mesh, in_specs=(spec, PartitionSpec()),
+    return jax.jit(_shard_map(batched_reflex, mesh=mesh, in_specs=(spec, PartitionSpec()),
                               out_specs=spec))
 
 
@@ -59,7 +58,7 @@ def reflex_program(sharding: NamedSharding):
     return _program(sharding.mesh)
 
 
-def reflex_sharded(retina, config: ReflexConfig = ReflexConfig(), devices=None) -> GraspCommand:
+def reflex_sharded(retina: jax.Array, config: ReflexConfig = ReflexConfig(), devices=None) -> GraspCommand:
     """``tectum.reflex`` on ``retina [N, H, W]`` split over ``devices`` along the batch axis.
 
     Args:
@@ -70,9 +69,7 @@ def reflex_sharded(retina, config: ReflexConfig = ReflexConfig(), devices=None) 
     Returns:
       ``GraspCommand`` with leaves ``[N]``, sharded over the mesh.
     """
-    from tectum.reflex import _check
-
-    retina = _check(retina)
+    retina = check_retina(retina)
     if retina.ndim != 3:
         raise ValueError(f"reflex_sharded takes a batch [N, H, W], got shape {tuple(retina.shape)}")
     sharding = batch_sharding(devices)
@@ -178,9 +175,7 @@ def reflex_local(local_retina, config: ReflexConfig = ReflexConfig(), devices=No
       ``GraspCommand`` of numpy arrays ``[n_p]``: this process's commands, equal (within float32
       rounding) to ``tectum.reflex(local_retina)``.
     """
-    from tectum.reflex import _check
-
-    retina = np.asarray(_check(local_retina))
+    retina = np.asarray(check_retina(local_retina))
     if retina.ndim != 3:
         raise ValueError(f"reflex_local takes a batch [n, H, W], got shape {retina.shape}")
     sharding = batch_sharding(jax.devices() if devices is None else devices)

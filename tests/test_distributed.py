@@ -25,7 +25,7 @@ WORKER = textwrap.dedent("""
     import tectum
     from bench import _trials
     from tectum.shard import all_rows, reflex_local
-    from tectum.sim.trials import TrialConfig
+    from tectum.sim import trials
     assert jax.process_count() == 2 and len(jax.devices()) == 2 * jax.local_device_count()
     p = jax.process_index()
     sc = _trials.generate("bar", 3, seed=3) + _trials.generate("two", 4, seed=3)
@@ -35,7 +35,8 @@ WORKER = textwrap.dedent("""
     t_part = slice(0, 3) if p == 0 else slice(3, 7)
     objs = [s.polygons for s in sc][t_part]
     tcmd = jax.tree_util.tree_map(lambda a: np.asarray(a)[:7][t_part], cmd)
-    res = all_rows(_trials.run(objs, tcmd, TrialConfig(), devices=jax.devices(), skip_unattempted=False))
+    setup = trials.prepare(objs, tcmd)
+    res = all_rows(trials.outcome(setup, trials.run(setup, devices=jax.devices())))
     if p == 0:
         with open(os.environ["TECTUM_TEST_OUT"], "w") as fh:
             json.dump({"cmd": {k: np.asarray(v).tolist() for k, v in cmd._asdict().items()},
@@ -50,7 +51,7 @@ def test_two_processes_equal_one(tmp_path):
 
     import tectum
     from bench import _trials
-    from tectum.sim.trials import TrialConfig
+    from tectum.sim.trials import grasp_trials
 
     out = tmp_path / "two.json"
     env = dict(os.environ, JAX_PLATFORMS="cpu", TECTUM_TEST_OUT=str(out), PYTHONPATH=ROOT,
@@ -71,8 +72,7 @@ def test_two_processes_equal_one(tmp_path):
     assert not one.valid[-1] and one.valid[:7].all()
     for f in ("x", "y", "theta", "width", "strength"):
         np.testing.assert_allclose(two["cmd"][f], getattr(one, f), rtol=1e-6, atol=POS_TOL, err_msg=f)
-    ref = _trials.run([s.polygons for s in sc], jax.tree_util.tree_map(lambda a: a[:7], one), TrialConfig(),
-                      devices=jax.local_devices()[:1], skip_unattempted=False)
+    ref = grasp_trials([s.polygons for s in sc], jax.tree_util.tree_map(lambda a: a[:7], one))
     assert two["success"] == ref.success.tolist()
     assert ref.success.sum() >= 4, "the reflex grasps most bars and pairs: a trivial all-fail would agree"
     assert np.nanmax(np.abs(np.array(two["lift"], float) - ref.lift)) <= LIFT_TOL
