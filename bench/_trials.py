@@ -3,9 +3,9 @@
 over every local device (both now options of the staged API: ``prepare(..., workers=)``,
 ``run(..., devices=)``; a trial's numbers are the unsharded run's).
 
-Multi-host: the same code runs under ``jax.distributed.initialize()`` on every host; pass
-``devices=jax.devices()`` (all hosts' devices, the mesh spans them) and feed each process the full
-command batch (every process builds the same global arrays).
+Several processes (``bench.distributed``, docs/multi-gpu.md): every process calls ``run`` together with
+its own part of the trials and ``devices=jax.devices()`` (every process's); each gets back its own
+trials' results (``tectum.sim.trials.mjx_program``).
 """
 from __future__ import annotations
 

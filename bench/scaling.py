@@ -122,7 +122,7 @@ class _Trials:
     built once, each process its own); the items are attempted trials (``tectum.sim.trials.prepare``)."""
     unit = "trials"
 
-    def __init__(self, jax, n_local, seed, workers=1):
+    def __init__(self, jax, n_local, seed, workers=1, map_batch=None):
         import tectum
         from bench import _trials
         from tectum.sim import scenes as sim_scenes
@@ -137,13 +137,16 @@ class _Trials:
         self.setup = trials.prepare([s.polygons for s in sc], cmd, trials.TrialConfig(), workers)
         if len(self.setup.index) < n_local:
             raise SystemExit(f"only {len(self.setup.index)} of {want} commands attempted; {n_local} needed")
+        self.map_batch = map_batch
         self.source = "sim.scenes graspable families (shuffled), reflex commands"
 
     def prepare(self, jax, devices, n_local):
         from tectum.sim import trials
         s = self.setup
+        per_device = n_local * jax.process_count() // len(devices)
+        cfg = s.config.replace(map_batch=self.map_batch or per_device)
         head = s._replace(index=s.index[:n_local], models=s.models[:n_local], qpos=s.qpos[:n_local],
-                          ctrl=s.ctrl[:n_local])
+                          ctrl=s.ctrl[:n_local], config=cfg)
         return trials.mjx_program(head, devices)
 
 
@@ -168,8 +171,10 @@ def main(argv=None) -> dict:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("workload", choices=("reflex", "trials"))
     p.add_argument("--counts", default=None, help="device counts, e.g. 1,2 (default: 1, 2, 4, ... and all)")
-    p.add_argument("--batch", type=int, default=None, help="strong scaling: the fixed batch")
-    p.add_argument("--per-device", type=int, default=None, help="weak scaling: items per device")
+    p.add_argument("--batch", default=None, help="strong scaling: the fixed batch(es), e.g. 1024,8192")
+    p.add_argument("--per-device", default=None, help="weak scaling: items per device, e.g. 256,4096")
+    p.add_argument("--map-batch", type=int, default=None,
+                   help="MJX trials per vmap chunk (default: sim's 32 on the CPU, a device's whole slice elsewhere)")
     p.add_argument("--repeats", type=int, default=None)
     p.add_argument("--quick", action="store_true", help="small sizes (minutes on 2 CPU cores)")
     p.add_argument("--tiny", action="store_true", help="smallest sizes (tests)")
@@ -193,19 +198,20 @@ def main(argv=None) -> dict:
     _common.use_cache()
     size = "tiny" if a.tiny else "quick" if a.quick else "full"
     batch, per_dev, repeats = DEFAULTS[(a.workload, size)]
-    batch, per_dev, repeats = a.batch or batch, a.per_device or per_dev, a.repeats or repeats
+    ints = lambda v, d: [int(x) for x in str(v).split(",")] if v else [d]
+    batches, per_devs, repeats = ints(a.batch, batch), ints(a.per_device, per_dev), a.repeats or repeats
     procs = jax.process_count()
     counts = _counts(a.counts, jax.local_device_count(), procs)
-    if any(batch % c for c in counts):
-        raise SystemExit(f"--batch {batch} must split evenly over every device count {counts}")
-    strong_sizes, weak_sizes = [batch] * len(counts), [per_dev * k for k in counts]
-    n_local = max(strong_sizes + weak_sizes) // procs
+    if any(b % c for b in batches for c in counts):
+        raise SystemExit(f"--batch {batches} must split evenly over every device count {counts}")
+    n_local = max(batches + [b * counts[-1] for b in per_devs]) // procs
     lead = jax.process_index() == 0
     say = (lambda m: print(f"bench.scaling {a.workload}: {m}", file=sys.stderr, flush=True)) if lead else (lambda m: None)
 
     say(f"{procs} process(es), {len(jax.devices())} {jax.devices()[0].device_kind} device(s); building inputs")
-    work = _Reflex(jax, n_local, a.seed) if a.workload == "reflex" else _Trials(jax, n_local, a.seed, a.workers)
     on_cpu = jax.devices()[0].platform == "cpu"
+    work = (_Reflex(jax, n_local, a.seed) if a.workload == "reflex" else
+            _Trials(jax, n_local, a.seed, a.workers, a.map_batch or (32 if on_cpu else None)))
     source = (f"{procs} processes (jax.distributed, gloo collectives on the CPU), "
               f"{jax.local_device_count()} device(s) each" if distributed else
               f"{len(jax.devices())} fake CPU devices (--xla_force_host_platform_device_count)"
@@ -221,34 +227,53 @@ def main(argv=None) -> dict:
         with open(a.baseline) as fh:
             b = json.load(fh)
         pick = lambda rows: min(rows, key=lambda r: r["devices"]) if rows else None
-        base_strong = pick([r for r in b["strong"]["rows"] if r["items"] == batch])
-        base_weak = pick([r for r in b["weak"]["rows"] if r["items"] == per_dev * r["devices"]])
-        result["baseline"] = {"path": a.baseline, "device_source": b.get("device_source"),
-                              "strong": base_strong, "weak": base_weak}
+        base_strong = {g["batch"]: pick(g["rows"]) for g in b["strong"]}
+        base_weak = {g["per_device"]: pick(g["rows"]) for g in b["weak"]}
+        result["baseline"] = {"path": a.baseline, "device_source": b.get("device_source")}
 
     def write():
         if lead:
             _common.write_json(a.json, result)
 
-    strong = _measure(jax, work, counts, strong_sizes, repeats, say)
-    result["strong"] = {"batch": batch, "rows": efficiency(strong, "strong", base_strong)}
-    write()
-    weak = _measure(jax, work, counts, weak_sizes, repeats, say)
-    result["weak"] = {"per_device": per_dev, "rows": efficiency(weak, "weak", base_weak)}
+    result["strong"], result["weak"] = [], []
+    for b in batches:
+        rows = _measure(jax, work, counts, [b] * len(counts), repeats, say)
+        result["strong"].append({"batch": b, "rows": efficiency(rows, "strong", (base_strong or {}).get(b))})
+        write()
+    for b in per_devs:
+        rows = _measure(jax, work, counts, [b * k for k in counts], repeats, say)
+        result["weak"].append({"per_device": b, "rows": efficiency(rows, "weak", (base_weak or {}).get(b))})
+        write()
+    result["best"] = _best(result)
     write()
     if lead:
         print(_table(result))
     return result
 
 
+def _best(r) -> dict:
+    """Per scaling kind and device count: the highest efficiency over the batch sizes measured."""
+    out = {}
+    for kind in ("strong", "weak"):
+        best = {}
+        for group in r[kind]:
+            for row in group["rows"]:
+                k = str(row["devices"])
+                if k not in best or row["efficiency"] > best[k]["efficiency"]:
+                    best[k] = {"efficiency": row["efficiency"], "items": row["items"], "items_per_s": row["items_per_s"]}
+        out[kind] = best
+    return out
+
+
 def _table(r) -> str:
     lines = [f"bench.scaling {r['workload']} on {r['machine']['device_kind']}: {r['device_source']}",
              f"  ({r['note']})"]
-    for kind, key in (("strong", "batch"), ("weak", "per_device")):
-        lines.append(f"{kind} scaling ({key} {r[kind][key]}):")
+    groups = [(kind, key, g) for kind, key in (("strong", "batch"), ("weak", "per_device")) for g in r[kind]]
+    for kind, key, group in groups:
+        lines.append(f"{kind} scaling ({key} {group[key]}):")
         lines.append(f"{'devices':>8} {'items':>8} {'seconds':>10} {r['unit'] + '/s':>12} {'speedup':>8} "
                      f"{'efficiency':>10} {'compile s':>9}")
-        for row in r[kind]["rows"]:
+        for row in group["rows"]:
             lines.append(f"{row['devices']:>8} {row['items']:>8} {row['seconds']:>10.4f} {row['items_per_s']:>12,.1f} "
                          f"{row['speedup']:>8.2f} {row['efficiency']:>10.2f} {row['compile_s']:>9.1f}")
     return "\n".join(lines)
