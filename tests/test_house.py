@@ -127,6 +127,7 @@ def test_no_import_cycle_between_packages_and_the_reflex_stands_alone():
 
 
 _NAMEDTUPLE_API = ("_fields", "_replace", "_asdict", "_make", "_field_defaults")  # public, by design
+_DOCUMENTED = ("os._exit",)  # libraries' public names that merely start with "_"
 
 
 def _private(name):
@@ -161,7 +162,8 @@ def test_no_module_uses_another_modules_private_name():
                 root = node.value
                 while isinstance(root, ast.Attribute):
                     root = root.value
-                if isinstance(root, ast.Name) and root.id in aliases and root.id != "self":
+                if isinstance(root, ast.Name) and root.id in aliases and root.id != "self" \
+                        and ast.unparse(node) not in _DOCUMENTED:
                     bad.append(f"{name}:{node.lineno} {ast.unparse(node)}")
     assert bad == []
 
