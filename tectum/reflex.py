@@ -197,10 +197,11 @@ def reflex(retina: jax.Array, config: ReflexConfig = ReflexConfig(), seen=None) 
         its padding as unseen (``tectum.image.load_retina(...).seen``).
     Returns:
       ``GraspCommand`` whose leaves have the retina's leading shape: palm ``x, y`` (retina units),
-      ``theta`` (radians), ``width`` (retina units), ``strength`` and ``valid``. ``valid`` is False where nothing
-      graspable is excited, or the retina is not darkness proportions: a non-finite value, or one outside [0, 1] (a uint8 picture passed as 0 / 255 is
-      declined, not read; ``validate`` names the bad cells eagerly). Then the other fields are
-      meaningless. Differentiable in the retina; ``jax.jit``-compiled.
+      ``theta`` (radians), ``width`` (retina units), ``strength`` and ``valid``. ``valid`` is False
+      where nothing graspable is excited, or the retina is not darkness proportions: a non-finite
+      value, or one outside [0, 1] (a uint8 picture passed as 0 / 255 is declined, not read;
+      ``validate`` names the bad cells eagerly). Then the other fields are meaningless.
+      Differentiable in the retina; ``jax.jit``-compiled.
     Raises:
       ValueError, TypeError: at trace time, for a retina of the wrong rank or dtype.
     """
