@@ -76,3 +76,37 @@ def test_two_processes_equal_one(tmp_path):
     assert two["success"] == ref.success.tolist()
     assert ref.success.sum() >= 4, "the reflex grasps most bars and pairs: a trivial all-fail would agree"
     assert np.nanmax(np.abs(np.array(two["lift"], float) - ref.lift)) <= LIFT_TOL
+
+
+def test_global_batch_pads_and_local_rows_reads_back():
+    """One process: ``global_batch`` pads to the mesh (zeros or copies of the last row) and
+    ``local_rows`` returns exactly the rows given; ``all_rows`` is the identity."""
+    import jax
+
+    from tectum.shard import all_rows, batch_sharding, global_batch, local_rows
+
+    sharding = batch_sharding(jax.local_devices()[:1])
+    local = {"a": np.arange(6.0).reshape(3, 2), "b": np.array([1, 2, 3])}
+    glob, n = global_batch(local, sharding, fill="edge")
+    assert n == 3 and glob["a"].shape == (3, 2)
+    back = local_rows(glob, n)
+    np.testing.assert_array_equal(back["a"], local["a"])
+    np.testing.assert_array_equal(back["b"], local["b"])
+    np.testing.assert_array_equal(all_rows(local)["b"], local["b"])
+    with pytest.raises(ValueError, match="same length"):
+        global_batch({"a": np.zeros(2), "b": np.zeros(3)}, sharding)
+    with pytest.raises(ValueError, match="at least one row"):
+        global_batch(np.zeros((0, 2)), sharding, fill="edge")
+
+
+def test_scaling_efficiency():
+    """Strong: E = k0 t0 / (k t); weak: E = t0 / t, speed-up in items per second."""
+    from bench.scaling import efficiency
+
+    strong = efficiency([{"devices": 1, "items": 64, "seconds": 1.0}, {"devices": 2, "items": 64, "seconds": 0.625}],
+                        "strong")
+    assert strong[1]["speedup"] == pytest.approx(1.6) and strong[1]["efficiency"] == pytest.approx(0.8)
+    weak = efficiency([{"devices": 2, "items": 64, "seconds": 1.0}, {"devices": 4, "items": 128, "seconds": 1.25}],
+                      "weak")
+    assert weak[0]["efficiency"] == 1.0 and weak[1]["efficiency"] == pytest.approx(0.8)
+    assert weak[1]["speedup"] == pytest.approx(1.6) and weak[1]["baseline_devices"] == 2
