@@ -1,7 +1,7 @@
 """Two CPU processes on JAX's distributed runtime (a coordinator on the loopback address,
 ``bench.distributed``), each holding part of a batch: the gathered reflex commands and MJX trial
-outcomes equal one process's. Slow: each process compiles its own programs (JAX's persistent cache is
-written by process 0 only)."""
+outcomes equal one process's. Slow: process 1 compiles its programs afresh every time (JAX's persistent
+cache is written by process 0 only, and on the CPU its key holds the device assignment)."""
 import json
 import os
 import subprocess
@@ -10,9 +10,8 @@ import textwrap
 
 import numpy as np
 import pytest
+from conftest import POS_TOL, ROOT
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-POS_TOL = 1e-4  # float32 retina units: the sharded reflex against the plain one (tests/test_sharding.py)
 LIFT_TOL = 0.5  # cm: MJX against itself at another batch width (tests/test_bench.py)
 
 # Both processes: the same scenes; process 0 holds the first 5 retinas and 3 trials, process 1 the rest
