@@ -116,45 +116,46 @@ def _extent(obj):
 
 
 def evaluate_chunk(objs, methods, key, rcfg, tcfg, engine="native"):
-    """Records (one dict an object) for ``objs``."""
+    """Records (one dict an object) for ``objs``. Every trial of the chunk runs in one
+    ``sim.objects.grasp_trials`` call (an object's trials share its model config: one batch each)."""
+    hand = dict(max_opening=rcfg.max_opening, finger_length=rcfg.finger_length, finger_width=rcfg.finger_width)
     retina = np.stack([o.retina for o in objs]).astype(np.float32)
     recs = [{"name": o.name, "split": o.split, "area": o.area, "height": o.height, "mass": o.mass,
              "extent": _extent(o), "holes": len(o.holes), "rings": len(o.polygons),
              "pose_probability": o.pose_probability} for o in objs]
-    search = [so.exhaustive_on_shape(o, max_opening=rcfg.max_opening, finger_length=rcfg.finger_length,
-                                     finger_width=rcfg.finger_width) for o in objs]
-    ex_rows = np.stack([s.command for s in search])
-    ex_ok = np.array([s.sound for s in search])
-    t = trials(objs, ex_rows, ex_ok, tcfg, engine)
-    for o, r, s, h, li in zip(objs, recs, search, t["success"], t["lift"]):
-        r["exhaustive_on_shape"] = {"sound": s.sound, "n_sound": s.n_sound, "command": s.command,
-                                    "score": s.score, "held": bool(h), "lift": float(li),
-                                    **(_held_part(o, s.command, rcfg) if s.sound else {})}
+    search = [so.exhaustive_on_shape(o, **hand) for o in objs]
+    asks = {"exhaustive_on_shape": (np.stack([s.command for s in search]), np.array([s.sound for s in search]))}
+    cmds, fps = {}, {}
     for m in methods:
-        cmd = commands(m, retina, key, rcfg)
+        cmd = cmds[m] = commands(m, retina, key, rcfg)
         rows, valid = command_rows(cmd), np.asarray(cmd.valid, bool)
-        ok_r, fp_r = (jax.tree_util.tree_map(np.asarray, v) for v in
-                      _retina_footprint(jnp.asarray(retina), GraspCommand(*(jnp.asarray(v) for v in cmd))))
-        shape_fp = [so.sound_on_shape(o, rows[i:i + 1], max_opening=rcfg.max_opening,
-                                      finger_length=rcfg.finger_length, finger_width=rcfg.finger_width)
-                    for i, o in enumerate(objs)]
-        finite = np.all(np.isfinite(rows), 1)
-        t = trials(objs, rows, valid, tcfg, engine)
-        held, lift, blocked = t["success"], t["lift"], t["blocked"]
+        fps[m] = (jax.tree_util.tree_map(np.asarray, _retina_footprint(jnp.asarray(retina), GraspCommand(*(jnp.asarray(v) for v in cmd)))),
+                  [so.sound_on_shape(o, rows[i:i + 1], **hand) for i, o in enumerate(objs)])
+        asks[m] = (rows, valid)
         if m == "reflex":
-            declined = ~valid & finite
-            t = trials(objs, rows, declined, tcfg, engine)
-            f_held, f_lift, f_blocked = t["success"], t["lift"], t["blocked"]
-        for i, r in enumerate(recs):
-            sf = shape_fp[i]
-            r[m] = {"command": rows[i], "valid": bool(valid[i]), "strength": float(cmd.strength[i]),
-                    "sound_retina": bool(ok_r[i] & valid[i]), "sound_true": bool(sf.sound[0] & valid[i]),
+            asks["reflex_forced"] = (rows, ~valid)  # the declined commands, tried anyway (calibration)
+    kinds = list(asks)
+    t = trials(objs * len(kinds), np.concatenate([asks[k][0] for k in kinds]),
+               np.concatenate([asks[k][1] for k in kinds]), tcfg, engine)
+    n = len(objs)
+    out = {k: {f: v[j * n:(j + 1) * n] for f, v in t.items()} for j, k in enumerate(kinds)}
+    for i, (o, r, s) in enumerate(zip(objs, recs, search)):
+        e = out["exhaustive_on_shape"]
+        r["exhaustive_on_shape"] = {"sound": s.sound, "n_sound": s.n_sound, "command": s.command,
+                                    "score": s.score, "held": bool(e["success"][i]), "lift": float(e["lift"][i]),
+                                    **(_held_part(o, s.command, rcfg) if s.sound else {})}
+        for m in methods:
+            (ok_r, fp_r), shape_fp = fps[m]
+            sf, valid, res = shape_fp[i], bool(cmds[m].valid[i]), out[m]
+            r[m] = {"command": asks[m][0][i], "valid": valid, "strength": float(cmds[m].strength[i]),
+                    "sound_retina": bool(ok_r[i]) and valid, "sound_true": bool(sf.sound[0]) and valid,
                     "retina_footprint": {k: float(getattr(fp_r, k)[i]) for k in fp_r._fields},
                     "true_footprint": {k: float(getattr(sf, k)[0]) for k in ("slot", "inner", "left", "right", "palm")},
                     "sound_true_ignoring_valid": bool(sf.sound[0]),
-                    "held": bool(held[i]), "lift": float(lift[i]), "blocked": bool(blocked[i])}
-            if m == "reflex" and declined[i]:
-                r["reflex_forced"] = {"held": bool(f_held[i]), "lift": float(f_lift[i]), "blocked": bool(f_blocked[i])}
+                    "held": bool(res["success"][i]), "lift": float(res["lift"][i]), "blocked": bool(res["blocked"][i])}
+        f = out.get("reflex_forced")
+        if f is not None and asks["reflex_forced"][1][i] and np.all(np.isfinite(asks["reflex"][0][i])):
+            r["reflex_forced"] = {"held": bool(f["success"][i]), "lift": float(f["lift"][i]), "blocked": bool(f["blocked"][i])}
     return recs
 
 
