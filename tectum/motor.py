@@ -26,16 +26,16 @@ class GraspCommand(NamedTuple):
     strength: class c excitation of the chosen region (biased), >= 0.
     valid: False where nothing graspable is excited or the retina holds a non-finite value.
     """
-    x: jnp.ndarray
-    y: jnp.ndarray
-    theta: jnp.ndarray
-    width: jnp.ndarray
-    strength: jnp.ndarray
-    valid: jnp.ndarray
+    x: jax.Array
+    y: jax.Array
+    theta: jax.Array
+    width: jax.Array
+    strength: jax.Array
+    valid: jax.Array
 
 
 def motor_command(retina: jax.Array, c: jax.Array, d: jax.Array, e: jax.Array, membership: jax.Array,
-                  strength: jax.Array, config: ReflexConfig) -> GraspCommand:
+                  strength: jax.Array, config: ReflexConfig, seen=None) -> GraspCommand:
     """Firing-weighted averages within the chosen region: the motor command.
 
     Paper: "The hand position and orientation command is obtained by computing the sum of the x and y
@@ -66,12 +66,15 @@ def motor_command(retina: jax.Array, c: jax.Array, d: jax.Array, e: jax.Array, m
         cell answers alone; if its hand lands on darkness too, the command is not ``valid``.
         This is the paper's remedy ("excitation caused by objects not in the chosen region could
         be used to prevent those motor responses which would bump into other objects"; small
-        objects "picked up from any orientation").
+        objects "picked up from any orientation"). What the retina did not see is unknown, not empty
+        (CONVENTIONS.md): a finger or the palm outside the retina or on a square not ``seen`` fails
+        the check too (``tectum.hand.UNSEEN_TOL``).
 
     Args:
       retina: ``[H, W]``, for the footprint check (one sheet: lift a batch with ``jax.vmap``).
       c: ``[K, H, W]``; d, e: ``[n_openings, K, H, W]``; membership: ``[K, H, W]`` in [0, 1].
       strength: scalar, the chosen region's biased firing.
+      seen: ``[H, W]`` bool, the squares the retina saw (default: all).
     Returns:
       ``GraspCommand`` of scalars; ``valid`` says the region fired and the hand's footprint is clear.
     """
@@ -101,7 +104,7 @@ def motor_command(retina: jax.Array, c: jax.Array, d: jax.Array, e: jax.Array, m
         return averaged
     first = jnp.argmax(region.reshape(-1))  # the region's most excited cell, first in (k, i, j) order
     best = command(jnp.where(jnp.arange(region.size) == first, region.reshape(-1), 0.0).reshape(region.shape))
-    ok_avg = averaged.valid & clear(retina, averaged, config)
-    ok_best = best.valid & clear(retina, best, config)
+    ok_avg = averaged.valid & clear(retina, averaged, config, seen)
+    ok_best = best.valid & clear(retina, best, config, seen)
     out = jax.tree_util.tree_map(lambda a, b: jnp.where(ok_avg | ~ok_best, a, b), averaged, best)
     return out._replace(valid=ok_avg | ok_best)

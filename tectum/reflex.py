@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from tectum import _lanes
+from tectum._numerics import RANGE_TOL
 from tectum.concurrence import concurrence, finger_room
 from tectum.config import ReflexConfig
 from tectum.detectors import tongue_and_bound
@@ -29,7 +30,7 @@ from tectum.motor import GraspCommand, motor_command
 from tectum.select import select
 
 __all__ = ["Sheets", "Stages", "SHEETS", "LANES", "stages", "reflex", "sheets", "batched_reflex",
-           "check_retina", "validate", "LANE_CHUNK"]
+           "check_retina", "check_seen", "validate", "LANE_CHUNK", "RANGE_TOL"]
 
 
 class Sheets(NamedTuple):
@@ -59,7 +60,7 @@ class Stages(NamedTuple):
 
     detectors: ``retina -> (a, b)``; concurrence: ``(a, b) -> (c, left, right)`` (the fingers'
     evidence: d and e, or each cell's mean openings); select: ``c -> (regions, winner, membership,
-    strength)``; motor: ``(retina, c, left, right, membership, strength) -> GraspCommand``.
+    strength)``; motor: ``(retina, c, left, right, membership, strength, config, seen) -> GraspCommand``.
     """
     detectors: Callable
     concurrence: Callable
@@ -76,20 +77,22 @@ SHEETS = Stages(tongue_and_bound, _c_first, select, motor_command)
 LANES = Stages(_lanes.orient_maps, _lanes.orient_finger_room, _lanes.orient_select, _lanes.command_from_openings)
 
 
-def stages(retina: jax.Array, config: ReflexConfig, layout: Stages = SHEETS):
+def stages(retina: jax.Array, config: ReflexConfig, layout: Stages = SHEETS, seen=None):
     """The reflex's stage sequence, once for both layouts.
 
     Args:
       retina: ``[H, W, *lanes]`` (``SHEETS``: one retina ``[H, W]``; ``LANES``: ``[H, W, L]``).
       layout: ``SHEETS`` or ``LANES``.
+      seen: bool like ``retina``, the squares it saw (default: all; see ``reflex``).
     Returns:
       ``(maps, command)``: ``maps = (a, b, c, left, right, regions, winner, membership)`` in the
       layout's form, and the ``GraspCommand`` (leaves ``[*lanes]``), valid only where the retina was
-      finite, the motor stage's footprint check passed and the chosen region fired above
-      ``config.min_strength``.
+      a retina (every value finite and in [0, 1], up to ``RANGE_TOL``), the motor stage's footprint
+      check passed and the chosen region fired above ``config.min_strength``. A retina that is not
+      is read as empty.
     """
-    finite = jnp.all(jnp.isfinite(retina), axis=(0, 1))
-    clean = jnp.where(finite, retina, 0.0)
+    readable = jnp.all(jnp.isfinite(retina) & (retina >= -RANGE_TOL) & (retina <= 1.0 + RANGE_TOL), axis=(0, 1))
+    clean = jnp.where(readable, retina, 0.0)
     with jax.named_scope("detectors"):
         a, b = layout.detectors(clean, config)
     with jax.named_scope("concurrence"):
@@ -97,13 +100,13 @@ def stages(retina: jax.Array, config: ReflexConfig, layout: Stages = SHEETS):
     with jax.named_scope("select"):
         regions, winner, membership, strength = layout.select(c, config)
     with jax.named_scope("motor_command"):
-        cmd = layout.motor(clean, c, left, right, membership, strength, config)
-    cmd = cmd._replace(valid=finite & cmd.valid & (strength > config.min_strength))
+        cmd = layout.motor(clean, c, left, right, membership, strength, config, seen)
+    cmd = cmd._replace(valid=readable & cmd.valid & (strength > config.min_strength))
     return (a, b, c, left, right, regions, winner, membership), cmd
 
 
-def _sheets_one(retina: jax.Array, config: ReflexConfig) -> Sheets:
-    (a, b, c, d, e, regions, winner, membership), cmd = stages(retina, config, SHEETS)
+def _sheets_one(retina: jax.Array, seen: jax.Array, config: ReflexConfig) -> Sheets:
+    (a, b, c, d, e, regions, winner, membership), cmd = stages(retina, config, SHEETS, seen)
     return Sheets(a, b, d, e, c, regions, winner, membership, cmd)
 
 
@@ -122,68 +125,94 @@ def check_retina(retina) -> jax.Array:
     return jnp.asarray(retina, jnp.float32)
 
 
-def _lift(fn, retina, config):
+def check_seen(seen, retina) -> jax.Array:
+    """``seen`` as bool of ``retina``'s shape (all True where None; a ``[H, W]`` mask serves a whole
+    batch), or ``ValueError`` for a shape that does not fit."""
+    if seen is None:
+        return jnp.ones(retina.shape, bool)
+    seen = jnp.asarray(seen)
+    if seen.shape[-2:] != retina.shape[-2:] or seen.ndim > retina.ndim:
+        raise ValueError(f"seen must be (..., H, W) like the retina {tuple(retina.shape)}, got {tuple(seen.shape)}")
+    return jnp.broadcast_to(seen.astype(bool), retina.shape)
+
+
+def _lift(fn, retina, seen, config):
     batch = retina.shape[:-2]
     flat = retina.reshape((-1,) + retina.shape[-2:])
-    out = jax.vmap(fn, in_axes=(0, None))(flat, config)
+    out = jax.vmap(fn, in_axes=(0, 0, None))(flat, seen.reshape(flat.shape), config)
     return jax.tree_util.tree_map(lambda v: v.reshape(batch + v.shape[1:]), out)
 
 
-def _command_lanes(retina: jax.Array, config: ReflexConfig) -> GraspCommand:
-    return stages(retina, config, LANES)[1]
+def _command_lanes(retina: jax.Array, seen: jax.Array, config: ReflexConfig) -> GraspCommand:
+    return stages(retina, config, LANES, seen)[1]
 
 
 LANE_CHUNK = {"cpu": 32}  # retinas per pass of the lane program, by backend (others: the whole batch)
 
 
 @jax.jit
-def batched_reflex(retina: jax.Array, config: ReflexConfig) -> GraspCommand:
+def batched_reflex(retina: jax.Array, config: ReflexConfig, seen: jax.Array | None = None) -> GraspCommand:
     """The jitted batch program behind ``reflex``: ``retina [..., H, W]`` float32 (``check_retina``)
-    to commands ``[...]``, through the ``LANES`` layout.
+    and ``seen`` bool of the same shape (``check_seen``; None: all seen) to commands ``[...]``,
+    through the ``LANES`` layout.
 
     Batches above ``LANE_CHUNK`` run chunk by chunk (``lax.map``, one compiled chunk program): a
     chunk's maps stay in cache, where a whole batch's [H, W, N] maps are streamed from memory by every
     stage (docs/measurements.md). A GPU wants the whole batch at once: no chunking off the CPU."""
     chunk = LANE_CHUNK.get(jax.default_backend())
     batch = retina.shape[:-2]
+    seen = check_seen(seen, retina)
     flat = retina.reshape((-1,) + retina.shape[-2:])
+    flat_seen = seen.reshape(flat.shape)
     n, (h, w) = flat.shape[0], flat.shape[1:]
     if chunk is None or n <= chunk:
-        out = _command_lanes(jnp.moveaxis(flat, 0, -1), config)
+        out = _command_lanes(jnp.moveaxis(flat, 0, -1), jnp.moveaxis(flat_seen, 0, -1), config)
     else:
         m = -(-n // chunk)
-        flat = jnp.pad(flat, [(0, m * chunk - n), (0, 0), (0, 0)])  # empty retinas: not valid
+        pad = [(0, m * chunk - n), (0, 0), (0, 0)]
+        flat, flat_seen = jnp.pad(flat, pad), jnp.pad(flat_seen, pad)  # empty retinas: not valid
         chunks = jnp.moveaxis(flat.reshape(m, chunk, h, w), 1, -1)
-        out = jax.lax.map(lambda x: _command_lanes(x, config), chunks)
+        seen_chunks = jnp.moveaxis(flat_seen.reshape(m, chunk, h, w), 1, -1)
+        out = jax.lax.map(lambda xs: _command_lanes(xs[0], xs[1], config), (chunks, seen_chunks))
         out = jax.tree_util.tree_map(lambda v: v.reshape(-1)[:n], out)
     return jax.tree_util.tree_map(lambda v: v.reshape(batch), out)
 
 
 @jax.jit
-def _sheets(retina, config):
-    return _lift(_sheets_one, retina, config)
+def _sheets(retina, seen, config):
+    return _lift(_sheets_one, retina, seen, config)
 
 
-def reflex(retina, config: ReflexConfig = ReflexConfig()) -> GraspCommand:
+def reflex(retina: jax.Array, config: ReflexConfig = ReflexConfig(), seen=None) -> GraspCommand:
     """The grasp reflex: one motor command per retina.
 
     Args:
       retina: ``(..., H, W)`` darkness proportions in [0, 1] (float; cast to float32).
       config: ``ReflexConfig``.
+      seen: ``(..., H, W)`` bool (or one ``(H, W)`` for the whole batch), the squares the retina saw;
+        default all. What the retina does not show is unknown, not empty (CONVENTIONS.md): the
+        footprint check (``config.veto``) declines a hand whose fingers or palm would lie outside the
+        retina or on unseen squares (falling back to the region's best cell where that hand lies in
+        view), and unseen squares hold no object for the slot. A picture padded to a square passes
+        its padding as unseen (``tectum.image.load_retina(...).seen``).
     Returns:
       ``GraspCommand`` whose leaves have the retina's leading shape: palm ``x, y`` (retina units),
-      ``theta`` (radians), ``width`` (retina units), ``strength`` and ``valid``. ``valid`` is False
-      where nothing graspable is excited or the retina holds a non-finite value (then the other
-      fields are meaningless). Differentiable in the retina; ``jax.jit``-compiled.
+      ``theta`` (radians), ``width`` (retina units), ``strength`` and ``valid``. ``valid`` is False where nothing
+      graspable is excited, or the retina is not darkness proportions: a non-finite value, or one outside [0, 1] (a uint8 picture passed as 0 / 255 is
+      declined, not read; ``validate`` names the bad cells eagerly). Then the other fields are
+      meaningless. Differentiable in the retina; ``jax.jit``-compiled.
     Raises:
       ValueError, TypeError: at trace time, for a retina of the wrong rank or dtype.
     """
-    return batched_reflex(check_retina(retina), config)
+    retina = check_retina(retina)
+    return batched_reflex(retina, config, check_seen(seen, retina))
 
 
-def sheets(retina, config: ReflexConfig = ReflexConfig()) -> Sheets:
-    """Every intermediate map of the reflex, for plots and analysis (see ``Sheets``)."""
-    return _sheets(check_retina(retina), config)
+def sheets(retina: jax.Array, config: ReflexConfig = ReflexConfig(), seen=None) -> Sheets:
+    """Every intermediate map of the reflex, for plots and analysis (see ``Sheets``; ``seen`` as for
+    ``reflex``)."""
+    retina = check_retina(retina)
+    return _sheets(retina, check_seen(seen, retina), config)
 
 
 def validate(retina) -> np.ndarray:
