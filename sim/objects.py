@@ -6,9 +6,9 @@ Sets (downloaded once with ``pip download --no-deps`` from the package registry,
 
   urdf  pybullet 3.2.7's ``pybullet_data/random_urdfs/NNN/`` (the KukaDiverseObjectEnv grasping
         benchmark, zlib licence): 1000 objects, each an OBJ of convex parts (``o convex_k`` groups)
-        scaled by its URDF (0.015 m a mesh unit: objects 3-9 cm across) with a URDF mass (0.1 kg).
+        scaled by its URDF (0.015 m a mesh unit) with a URDF mass (0.1 kg).
   rgb   dm-robotics-manipulation 0.10.0's ``props/rgb_objects/assets/rgb_v1.3/meshes/`` (Apache-2.0):
-        STL meshes in metres (4-9 cm), no mass: a stated density, ``RGB_DENSITY``.
+        STL meshes in metres, no mass: a stated density, ``RGB_DENSITY``.
 
 Splits. Develop and tune only on the training splits; the others are the project's judges:
 
@@ -32,11 +32,14 @@ shadows) or of the projected upward-facing triangles (rgb), holes kept. Units: r
 polygons (exact area; holes subtracted exactly). The trials extrude each outer ring (a prism has no
 holes) to the object's true height above the table, with the object's mass (``trial_config``).
 
-Scales. The hand's maximum opening is 5 squares. At ``cell=1`` (1 cm a square, the trials' world)
-random_urdfs are 3-9 squares across (median ~5.5: many a tight fit or just too wide), RGB-objects 4-9
-(their narrow axis 3-5: graspable across it). ``cell=0.5`` doubles every object against the hand
-(mostly too wide); ``cell=2`` halves them (small, easy). ``scale`` multiplies the objects' own size
-instead; mass follows the volume (same density).
+Scales (measured on the training splits' resting silhouettes, minimum rotated rectangle). The hand's
+maximum opening is 5 squares. At ``cell=1`` (1 cm a square, the trials' world) random_urdfs are lumpy
+bodies about 9 x 11 squares (narrow side 1.8-12, long side 9-21, heights 1.7-12 cm, 0.1 kg each):
+graspable by a knob, arm or end, rarely whole; RGB-objects are 4-8.5 across their narrow side (median
+5.1: tight fits, many just too wide) and 5-14 long, 3-6 cm tall, 80-160 g at ``RGB_DENSITY``.
+``cell=2`` halves every object against the hand (random_urdfs then ~4.5 x 5.5: compact, tight fits);
+``cell=0.5`` doubles them (mostly too wide). ``scale`` multiplies the objects' own size instead (mass
+follows the volume, same density).
 
 No MuJoCo here: trials go through ``tectum.sim.trials.grasp_trials`` (``grasp_trials`` below groups
 objects by their ``TrialConfig``).
