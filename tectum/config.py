@@ -31,6 +31,11 @@ class ReflexConfig:
         ``n_orient`` gives the paper's purely spatial regions).
       veto: check the hand's footprint at the command against the retina and fall back or withhold
         it (the negative information the paper asks for; ``False`` gives the paper's bare average).
+      adapt: run the retina's adaptation stage (``tectum.adapt``: table level removed, Weber contrast,
+        contrast gain control) before the detectors; ``False`` gives the paper's raw retina. The
+        identity on an exact retina.
+      surround: half-size, in squares, of the adaptation's surround window (the table level is read
+        over ``2 surround + 1`` squares: wider than any object the hand can hold).
     Traced:
       inhibition: gain of every inhibitory field relative to the excitatory ones (per unit area).
       temperature: the soft winner-take-all's temperature, relative to the strongest region.
@@ -38,6 +43,9 @@ class ReflexConfig:
       bias_reach: awkwardness cost of moving the palm across the whole retina.
       clearance: how far the fingers open beyond the object's estimated width, on each side.
       min_strength: class c excitation below which nothing counts as graspable (``valid=False``).
+      noise_gain: the adaptation's soft threshold in units of the estimated sensor noise.
+      grey_threshold: the adaptation's soft threshold where grey spreads beyond the edges (defocus,
+        shadows).
       start_pose: the hand's resting ``(x, y, theta)`` in retina units and radians; ``None`` means
         CONVENTIONS.md's default for whatever retina it meets, ``(W, H / 2, pi)``.
     """
@@ -50,12 +58,16 @@ class ReflexConfig:
     region_size: int = dataclasses.field(default=5, metadata=dict(static=True))
     region_orients: int = dataclasses.field(default=3, metadata=dict(static=True))
     veto: bool = dataclasses.field(default=True, metadata=dict(static=True))
+    adapt: bool = dataclasses.field(default=True, metadata=dict(static=True))
+    surround: int = dataclasses.field(default=12, metadata=dict(static=True))
     inhibition: Any = 2.0
     temperature: Any = 0.002
     bias_turn: Any = 1.0
     bias_reach: Any = 1.0
     clearance: Any = 1.0
     min_strength: Any = 1e-9
+    noise_gain: Any = 2.5
+    grey_threshold: Any = 0.2
     start_pose: Optional[Any] = None
 
     def __post_init__(self):
@@ -63,6 +75,8 @@ class ReflexConfig:
             raise ValueError("hand dimensions must be positive")
         if self.n_orient < 1 or self.n_orient % 2:
             raise ValueError(f"n_orient must be a positive even number (fingers face each other), got {self.n_orient}")
+        if self.surround < 1:
+            raise ValueError(f"surround must be a positive number of squares, got {self.surround}")
         if self.n_openings < 1 or self.region_size < 1 or self.region_size % 2 == 0:
             raise ValueError("n_openings must be >= 1 and region_size a positive odd number")
         if not 1 <= self.region_orients <= self.n_orient or self.region_orients % 2 == 0 and self.region_orients != self.n_orient:

@@ -1,7 +1,7 @@
-"""The reflex, composed: retina -> detectors (a, b) -> concurrence (d, e, c) -> selection -> motor.
+"""The reflex, composed: retina -> adaptation -> detectors (a, b) -> concurrence (d, e, c) -> selection -> motor.
 
-Every stage is a pure function of one retina ``[H, W]``; ``sheets`` lifts them over any leading batch
-dimensions with one ``vmap``. ``reflex``, the hot path, instead moves the batch to a trailing lane axis
+Every stage is a pure function of one retina ``[H, W]`` (the first, ``tectum.adapt``, is the retina's
+own adaptation); ``sheets`` lifts them over any leading batch dimensions with one ``vmap``. ``reflex``, the hot path, instead moves the batch to a trailing lane axis
 ``[H, W, N]`` (every stage accepts trailing lanes), so that each shifted-slice tap of the detectors, the
 read-outs and the pooling is one contiguous vector operation, and it skips the d and e maps that only
 plots need (``tectum.concurrence.finger_room``). Both are jit-compiled (the config's static fields are
@@ -16,6 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from tectum.adapt import adapt
 from tectum.concurrence import concurrence, orient_finger_room
 from tectum.config import ReflexConfig
 from tectum.detectors import orient_maps, tongue_and_bound
@@ -28,6 +29,8 @@ __all__ = ["Sheets", "reflex", "sheets", "validate"]
 class Sheets(NamedTuple):
     """Every intermediate map of one reflex (leading batch dimensions as the retina's).
 
+    retina: ``[H, W]`` the adapted retina the detectors read (``tectum.adapt``; the input itself
+      with ``config.adapt = False``), non-finite input as zeros.
     a, b: ``[K, H, W]`` class a (tongue) and class b (inward boundedness) firing.
     d, e: ``[n_openings, K, H, W]`` left- and right-finger concurrence, one per finger opening.
     c: ``[K, H, W]`` palm cells (concurrent d and e).
@@ -36,6 +39,7 @@ class Sheets(NamedTuple):
     membership: ``[K, H, W]`` each cell's share of the chosen region.
     command: the ``GraspCommand``.
     """
+    retina: jnp.ndarray
     a: jnp.ndarray
     b: jnp.ndarray
     d: jnp.ndarray
@@ -49,7 +53,8 @@ class Sheets(NamedTuple):
 
 def _sheets_one(retina: jnp.ndarray, config: ReflexConfig) -> Sheets:
     finite = jnp.all(jnp.isfinite(retina))
-    clean = jnp.where(finite, retina, 0.0)
+    with jax.named_scope("adapt"):
+        clean = adapt(jnp.where(finite, retina, 0.0), config)
     with jax.named_scope("detectors"):
         a, b = tongue_and_bound(clean, config)
     with jax.named_scope("concurrence"):
@@ -58,7 +63,7 @@ def _sheets_one(retina: jnp.ndarray, config: ReflexConfig) -> Sheets:
         regions, winner, membership, strength = select(c, config)
     with jax.named_scope("motor_command"):
         cmd = motor_command(clean, c, d, e, membership, strength, config)
-    return Sheets(a, b, d, e, c, regions, winner, membership, _vouched(cmd, finite, strength, config))
+    return Sheets(clean, a, b, d, e, c, regions, winner, membership, _vouched(cmd, finite, strength, config))
 
 
 def _vouched(cmd, finite, strength, config) -> GraspCommand:
@@ -91,7 +96,8 @@ def _command_lanes(retina: jnp.ndarray, config: ReflexConfig) -> GraspCommand:
     """The reflex on ``retina [H, W, L]`` (L independent retinas on the lane axis): commands ``[L]``.
     Maps travel between stages as tuples of per-orientation ``[H, W, L]`` arrays."""
     finite = jnp.all(jnp.isfinite(retina), axis=(0, 1))
-    clean = jnp.where(finite, retina, 0.0)
+    with jax.named_scope("adapt"):
+        clean = adapt(jnp.where(finite, retina, 0.0), config)
     with jax.named_scope("detectors"):
         a, b = orient_maps(clean, config)
     with jax.named_scope("concurrence"):

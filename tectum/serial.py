@@ -27,9 +27,12 @@ structured arrays (``CELL``; d and e cells also carry their finger opening). The
         transcription of ``tectum.hand.footprint``'s quadrature), and the fallback to the region's
         most excited cell.
 
+The retina's own adaptation (``tectum.adapt``, on by default) runs first, on numpy in float64: the
+same code as the parallel stage's, so serial and parallel read the same adapted retina.
+
 Dense maps. Nothing here has the shape of the retina except the retina itself: the only whole-retina
-operations are the finiteness check and listing the dark squares (a boolean ``[H, W]`` and the index
-list). There is no convolution, no padded copy, no ``[K, H, W]`` array; patches are gathered with
+operations are the retina's adaptation, the finiteness check and listing the dark squares (a boolean
+``[H, W]`` and the index list). There is no convolution, no padded copy, no ``[K, H, W]`` array; patches are gathered with
 clipped indices. Cost and memory scale with the number of active cells, not the retina's area;
 ``tests/test_serial.py`` checks this with ``tracemalloc`` on a large, mostly empty retina.
 
@@ -43,6 +46,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from tectum.adapt import adapt
 from tectum.config import ReflexConfig
 from tectum.detectors import kernels
 from tectum.hand import FINGER_TOL, INNER_MIN, PALM_TOL, SLOT_MIN
@@ -61,6 +65,7 @@ _SUB = 8  # as tectum.hand.footprint: quadrature points per unit length
 class SerialSheets(NamedTuple):
     """The lists of one serial reflex, each a structured array sorted by ``(k, i, j)``.
 
+    retina: ``[H, W]`` float64, the adapted retina the lists read (``tectum.adapt``).
     a, b: ``CELL`` lists of the class a and b cells with non-zero firing.
     d, e: ``FINGER_CELL`` lists (``opening`` indexes ``tectum.concurrence.openings``).
     c: ``CELL`` list of non-zero palm cells.
@@ -70,6 +75,7 @@ class SerialSheets(NamedTuple):
     membership: ``[len(c)]`` each c cell's share of the chosen region.
     command: the ``GraspCommand`` (Python floats and a bool).
     """
+    retina: np.ndarray
     a: np.ndarray
     b: np.ndarray
     d: np.ndarray
@@ -362,15 +368,17 @@ def sheets(retina, config: ReflexConfig = ReflexConfig()) -> SerialSheets:
     if not np.isfinite(retina).all():
         empty_cells, empty_fingers = np.empty(0, CELL), np.empty(0, FINGER_CELL)
         regions, zero_regions, zero_winner, membership, strength = _select(empty_cells, config, shape)
-        return SerialSheets(empty_cells, empty_cells, empty_fingers, empty_fingers, empty_cells, regions,
+        return SerialSheets(np.zeros(shape), empty_cells, empty_cells, empty_fingers, empty_fingers,
+                            empty_cells, regions,
                             zero_regions, zero_winner, membership,
                             GraspCommand(0.0, 0.0, 0.0, 0.0, strength, False))
+    retina = adapt(retina.astype(np.float64), config, xp=np)
     a, b = _detector_lists(retina, config)
     d, e, c = _concurrence_lists(a, b, config, shape)
     regions, zero_regions, zero_winner, membership, strength = _select(c, config, shape)
     cmd = _motor(retina, c, d, e, membership, strength, config, shape)
     cmd = cmd._replace(valid=bool(cmd.valid and strength > float(config.min_strength)))
-    return SerialSheets(a, b, d, e, c, regions, zero_regions, zero_winner, membership, cmd)
+    return SerialSheets(retina, a, b, d, e, c, regions, zero_regions, zero_winner, membership, cmd)
 
 
 def reflex(retina, config: ReflexConfig = ReflexConfig()) -> GraspCommand:

@@ -1,0 +1,61 @@
+"""bench.adapt: what the retina's adaptation stage (``tectum.adapt``) costs the reflex per scene.
+
+  python -m bench.adapt --json out/adapt_cpu.json
+
+Times ``tectum.reflex`` with ``ReflexConfig(adapt=True)`` (the default) and ``adapt=False`` (the
+paper's raw retina) on the same scenes (``sim.scenes`` families), at each batch size, in one run:
+the two programs are compiled apart (``lower().compile()``) and their repeats interleaved, so both see
+the same machine load; each figure is a median over repeats. Reports seconds per scene of each and
+their ratio (issue 14: at most 1.2 at batch). Writes JSON.
+"""
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from bench import _common
+
+
+def main(argv=None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--batch-sizes", default="1,32,256,1024")
+    p.add_argument("--repeats", type=int, default=15, help="timed calls of each program per batch size")
+    p.add_argument("--device", default=None, help="cpu or gpu (default: JAX's default backend)")
+    p.add_argument("--json", default="out/adapt.json")
+    a = p.parse_args(argv)
+    devices = _common.select_device(a.device)
+    import jax
+    import jax.numpy as jnp
+
+    import tectum
+    from bench.reflex import scene_pool
+
+    batches = [int(b) for b in a.batch_sizes.split(",")]
+    pool, source = scene_pool(min(max(batches), 1024), "sim")
+    configs = {"adapted": tectum.ReflexConfig(), "raw": tectum.ReflexConfig(adapt=False)}
+    run = jax.jit(tectum.reflex)
+    result = {"program": "bench.adapt", "machine": _common.machine(devices), "scenes": source,
+              "repeats": a.repeats, "batches": {}}
+    for bsz in batches:
+        x = jax.device_put(jnp.asarray(pool[np.arange(bsz) % len(pool)]), devices[0])
+        progs = {k: run.lower(x, c).compile() for k, c in configs.items()}
+        times = {k: [] for k in configs}
+        for k, c in configs.items():
+            jax.block_until_ready(progs[k](x, c))
+        for _ in range(a.repeats):
+            for k, c in configs.items():
+                t0 = time.perf_counter()
+                jax.block_until_ready(progs[k](x, c))
+                times[k].append(time.perf_counter() - t0)
+        per = {k: float(np.median(v)) / bsz for k, v in times.items()}
+        result["batches"][str(bsz)] = {"seconds_per_scene": per, "ratio": per["adapted"] / per["raw"]}
+        print(f"batch {bsz:>5}: adapted {1e6 * per['adapted']:9.1f} us/scene, raw {1e6 * per['raw']:9.1f}"
+              f" us/scene, ratio {per['adapted'] / per['raw']:.3f}", flush=True)
+        _common.write_json(a.json, result)
+    return result
+
+
+if __name__ == "__main__":
+    main()

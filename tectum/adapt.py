@@ -1,0 +1,190 @@
+"""The retina's own adaptation: what the tectum is sent is local contrast against the table, not light.
+
+The paper's reflex reads its input as "the proportion of that square which is dark" and assumes "that
+all objects are darker than the surround": a white, evenly lit table and a noiseless sensor. A camera
+gives none of that (issue 14: sensor noise 0.1, a defocus of one square, a table of darkness 0.1 or a
+light gradient each take most commands from sound to withheld or unsound). In an animal the retina
+adapts before the tectum sees anything: ganglion cells have a centre and an antagonistic surround
+(Kuffler 1953, J. Neurophysiol. 16:37), their gain follows the local mean light so that they signal
+Weber contrast, not luminance (light adaptation: Shapley & Enroth-Cugell 1984, Prog. Retinal Res.
+3:263), and a contrast gain control sets how much of the signal counts (divisive normalisation,
+Carandini & Heeger 2012, Nat. Rev. Neurosci. 13:51). This stage models those three, in that order,
+on one retina ``[H, W, *lanes]`` (trailing lane axes are independent retinas):
+
+  1. Surround: the local table level ``b``. The surround is large (``config.surround`` squares each
+     way: larger than any object the hand can hold) and robust: the centre field's mean (3 x 3) is
+     taken, then its minimum over the surround window and the maximum of that again (a morphological
+     opening, the "rolling ball" background estimate of Sternberg 1983, IEEE Computer 16:22). An object
+     narrower than the window leaves no trace in ``b``; a linear light gradient passes through exactly.
+  2. Light adaptation: Weber contrast against the surround. In light ``L = 1 - darkness`` the table
+     shines ``1 - b`` and a square ``1 - r``; their Weber contrast ``(L_table - L) / L_table`` is,
+     in darkness,
+        y = clip((r - b) / (1 - b), 0, 1)
+     which maps the table to 0 and a black object to 1 under any grey table or gradient (it inverts
+     ``r = c + (1 - c) b`` for a black object of cover ``c``).
+  3. Contrast gain control: a soft threshold ``tau`` that removes what is not object contrast,
+        y' = y where y >= 2 tau,   2 (y - tau) for tau <= y < 2 tau,   0 below tau
+     (continuous, the identity above ``2 tau``). ``tau`` is set by the retina's own statistics:
+        tau = max(noise_gain * sigma, soft_threshold * ramp(G)),
+     ``sigma`` the sensor noise, estimated robustly from the centre-surround residual
+     ``y - mean_3x3(y)`` (its median absolute value, scaled to a Gaussian's standard deviation), and
+     ``G`` the share of the dark squares that are grey (``EDGE_EPS < y < 1 - EDGE_EPS``) with no bright
+     square among their eight neighbours: on an exact retina every part-covered square lies on an
+     edge and touches the table (``G`` at most 0.07 on every family), where defocus, shadows and haze
+     spread grey over bands two or more squares wide (``G`` 0.2 to 0.6). ``ramp`` rises from 0 at
+     ``GREY_LOW`` to 1 at ``GREY_HIGH``.
+     Before the threshold, single squares that disagree with all eight neighbours by more than
+     ``OUTLIER`` are pulled back to their neighbours' range (a small centre field against its
+     immediate surround: dead and stuck pixels, salt-and-pepper noise).
+
+On an exact retina (white table, exact darkness) the table level is 0, the contrast is the retina,
+sigma is 0 (most squares are table, whose residual is exactly 0), ``G`` lies below ``GREY_LOW`` and no
+square is an outlier: the stage is the identity, and the paper's reflex is unchanged.
+``config.adapt = False`` skips the stage (the paper's raw retina).
+
+Cost: every filter is a few shifted slices of an edge-padded sheet: the 3 x 3 means two passes of
+three, the surround's minimum and maximum separable and by doubling (``ceil(log2 n) + 1`` slices per
+axis for a window of ``n``), so the stage costs a few dozen whole-sheet operations, against the
+detectors' hundreds. The same code runs on numpy (``xp=numpy``, the serial organisation's float64)
+and on ``jax.numpy`` (jitted, batched on lanes and differentiable in the retina almost everywhere).
+"""
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+__all__ = ["adapt", "background", "noise_level", "greyness", "soft_threshold",
+           "EDGE_EPS", "GREY_LOW", "GREY_HIGH", "OUTLIER", "MAX_BACKGROUND", "MAD_TO_SIGMA",
+           "MEDIAN_RANGE", "MEDIAN_STEPS"]
+
+EDGE_EPS = 0.02  # contrast below this is bright (table); above 1 - EDGE_EPS, full object
+GREY_LOW, GREY_HIGH = 0.1, 0.2  # greyness G at which the soft threshold starts, and is full
+OUTLIER = 0.25  # a square beyond its eight neighbours' range by more than this is pulled back
+MAX_BACKGROUND = 0.95  # the table level is capped here: no Weber gain beyond 20
+MEDIAN_RANGE, MEDIAN_STEPS = 0.4, 9  # bisection for the noise median: range, steps (to 8e-4)
+# median |y - mean_3x3 y| of Gaussian noise of unit deviation: 0.6745 * sqrt(1 - 1/9)
+MAD_TO_SIGMA = 1.0 / (0.6745 * math.sqrt(8.0 / 9.0))
+
+
+def _shifted(x, axis, start, size):
+    idx = [slice(None)] * x.ndim
+    idx[axis] = slice(start, start + size)
+    return x[tuple(idx)]
+
+
+def _edge_pad(xp, x, r, axes=(0, 1)):
+    """``x`` padded by ``r`` on ``axes`` with its edge squares; materialised on JAX (XLA's CPU loops
+    run slowly on a pad fused into many slices, as in ``tectum.detectors``)."""
+    pad = [(0, 0)] * x.ndim
+    for a in axes:
+        pad[a] = (r, r)
+    out = xp.pad(x, pad, mode="edge")
+    return jax.lax.optimization_barrier(out) if xp is jnp else out
+
+
+def _window(xp, x, n, axis, op):
+    """``op`` (``minimum``/``maximum``) over windows of ``n`` along ``axis`` of an array padded by
+    ``n // 2`` on that axis: ``ceil(log2 n) + 1`` shifted slices (doubling spans, then two that
+    overlap to cover ``n``)."""
+    size = x.shape[axis] - n + 1
+    cur, span = x, 1
+    while 2 * span <= n:
+        cur = op(_shifted(cur, axis, 0, cur.shape[axis] - span), _shifted(cur, axis, span, cur.shape[axis] - span))
+        span *= 2
+    if span == n:
+        return _shifted(cur, axis, 0, size)
+    return op(_shifted(cur, axis, 0, size), _shifted(cur, axis, n - span, size))
+
+
+def _filter(xp, x, r, op):
+    """``op`` over the ``(2r + 1)^2`` square window of every square, edge squares continued."""
+    n = 2 * r + 1
+    for axis in (0, 1):
+        x = _window(xp, _edge_pad(xp, x, r, (axis,)), n, axis, op)
+    return x
+
+
+def _mean3(xp, x):
+    """The centre field: mean over each square's 3 x 3 neighbourhood, edge squares continued."""
+    for axis in (0, 1):
+        xp_ = _edge_pad(xp, x, 1, (axis,))
+        n = x.shape[axis]
+        x = (_shifted(xp_, axis, 0, n) + _shifted(xp_, axis, 1, n) + _shifted(xp_, axis, 2, n)) / 3.0
+    return x
+
+
+def _neighbours(xp, x):
+    """The minimum and maximum over each square's eight neighbours (itself excluded)."""
+    h, w = x.shape[:2]
+    p = _edge_pad(xp, x, 1)
+    ring = [p[1 + di:1 + di + h, 1 + dj:1 + dj + w] for di in (-1, 0, 1) for dj in (-1, 0, 1) if di or dj]
+    lo, hi = ring[0], ring[0]
+    for v in ring[1:]:
+        lo, hi = xp.minimum(lo, v), xp.maximum(hi, v)
+    return lo, hi
+
+
+def background(retina, surround: int, xp=jnp):
+    """The local table level ``b [H, W, *lanes]``: the opening (minimum, then maximum, over
+    ``(2 surround + 1)^2`` windows) of the 3 x 3 centre mean, capped at ``MAX_BACKGROUND``."""
+    b = _filter(xp, _filter(xp, _mean3(xp, retina), surround, xp.minimum), surround, xp.maximum)
+    return xp.clip(b, 0.0, MAX_BACKGROUND)
+
+
+def noise_level(contrast, xp=jnp):
+    """Robust sensor-noise estimate ``[*lanes]``: the median absolute centre-surround residual
+    ``|y - mean_3x3 y|`` over the sheet, scaled to the standard deviation of Gaussian noise.
+
+    The median is found by bisection on ``[0, MEDIAN_RANGE]`` (``MEDIAN_STEPS`` counts of the
+    residuals above a level; a sort of every sheet cost the reflex as much again on the CPU) and
+    reported as the bracket's lower end: exactly 0 when at most half the squares have a residual,
+    as on an exact retina that is mostly table."""
+    resid = xp.abs(contrast - _mean3(xp, contrast))
+    half = 0.5 * resid.shape[0] * resid.shape[1]
+    lo = xp.zeros(resid.shape[2:], resid.dtype)
+    hi = lo + MEDIAN_RANGE
+    for _ in range(MEDIAN_STEPS):
+        mid = (lo + hi) / 2
+        above = xp.sum(resid > mid, axis=(0, 1)) >= half
+        lo, hi = xp.where(above, mid, lo), xp.where(above, hi, mid)
+    return MAD_TO_SIGMA * lo
+
+
+def greyness(contrast, lo, xp=jnp):
+    """``G [*lanes]``: the share of the dark squares (contrast above ``EDGE_EPS``) that are grey and
+    touch no bright square (module docstring); ``lo`` is the minimum over each square's eight
+    neighbours (``_neighbours``)."""
+    dark = contrast > EDGE_EPS
+    grey = dark & (contrast < 1.0 - EDGE_EPS) & (lo > EDGE_EPS)
+    return xp.sum(grey, axis=(0, 1)) / xp.maximum(xp.sum(dark, axis=(0, 1)), 1)
+
+
+def soft_threshold(y, tau, xp=jnp):
+    """``y`` where ``y >= 2 tau``, ``2 (y - tau)`` between ``tau`` and ``2 tau``, 0 below (``tau
+    [*lanes]`` broadcast over the sheet); ``tau = 0`` is the identity on ``y >= 0``."""
+    return xp.where(y >= 2 * tau, y, xp.clip(2 * (y - tau), 0.0, None))
+
+
+def adapt(retina, config, xp=jnp):
+    """The adapted retina: local object contrast in [0, 1] (module docstring: the model).
+
+    Args:
+      retina: ``[H, W, *lanes]`` darkness (finite; any range, a camera's or an exact one).
+      config: ``ReflexConfig``: ``adapt`` (static; ``False`` returns ``retina`` itself), ``surround``
+        (static, squares), ``noise_gain`` and ``grey_threshold`` (traced gains).
+      xp: ``jax.numpy`` (default) or ``numpy`` (the serial organisation).
+    Returns:
+      ``[H, W, *lanes]``, table 0, black objects 1; the identity on an exact retina.
+    """
+    if not config.adapt:
+        return retina
+    b = background(retina, config.surround, xp)
+    y = xp.clip((retina - b) / (1.0 - b), 0.0, 1.0)
+    lo, hi = _neighbours(xp, y)
+    ramp = xp.clip((greyness(y, lo, xp) - GREY_LOW) / (GREY_HIGH - GREY_LOW), 0.0, 1.0)
+    y = xp.clip(y, lo - OUTLIER, hi + OUTLIER)
+    tau = xp.maximum(config.noise_gain * noise_level(y, xp), config.grey_threshold * ramp)
+    return soft_threshold(y, tau, xp)
