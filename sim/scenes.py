@@ -18,7 +18,8 @@ Families (issue 2's list, plus benchmark-like shapes):
   two, three   2 or 3 objects from the single graspable families
 
 Each generator ``f(rng, shape) -> list[np.ndarray]`` returns placed polygons: random position,
-random continuous angle.
+random continuous angle. ``perturb`` (``tectum.sim.sensors``) turns any scene's clean retina into one
+as a camera gives it: noise, blur, a grey table, light gradients, shadows, dead pixels.
 """
 from __future__ import annotations
 
@@ -29,8 +30,10 @@ import numpy as np
 
 from tectum.raster import check_polygon, polygon_area, rasterise
 
+from .sensors import LEVELS, MODELS, perturb, sweep  # the camera's sensor models, for any scene
+
 __all__ = ["Scene", "FAMILIES", "GRASPABLE", "MARGIN", "CLEARANCE", "make_scene", "generate",
-           "convex_pieces", "polygon_distance", "from_mesh"]
+           "convex_pieces", "polygon_distance", "from_mesh", "perturb", "sweep", "LEVELS", "MODELS"]
 
 MARGIN = 7.0  # retina units kept free at every edge: finger length 5 + palm 1 + 1 of slack
 CLEARANCE = 2.0  # least gap between two objects of a scene, retina units

@@ -15,7 +15,8 @@ on one retina ``[H, W, *lanes]`` (trailing lane axes are independent retinas):
      way: larger than any object the hand can hold) and robust: the centre field's mean (3 x 3) is
      taken, then its minimum over the surround window and the maximum of that again (a morphological
      opening, the "rolling ball" background estimate of Sternberg 1983, IEEE Computer 16:22). An object
-     narrower than the window leaves no trace in ``b``; a linear light gradient passes through exactly.
+     narrower than the window leaves no trace in ``b``; a linear light gradient passes through exactly,
+     up to the retina's edges (``background``).
   2. Light adaptation: Weber contrast against the surround. In light ``L = 1 - darkness`` the table
      shines ``1 - b`` and a square ``1 - r``; their Weber contrast ``(L_table - L) / L_table`` is,
      in darkness,
@@ -33,9 +34,9 @@ on one retina ``[H, W, *lanes]`` (trailing lane axes are independent retinas):
      edge and touches the table (``G`` at most 0.07 on every family), where defocus, shadows and haze
      spread grey over bands two or more squares wide (``G`` 0.2 to 0.6). ``ramp`` rises from 0 at
      ``GREY_LOW`` to 1 at ``GREY_HIGH``.
-     Before the threshold, single squares that disagree with all eight neighbours by more than
-     ``OUTLIER`` are pulled back to their neighbours' range (a small centre field against its
-     immediate surround: dead and stuck pixels, salt-and-pepper noise).
+     Before the threshold, a square darker (lighter) than all eight neighbours by more than
+     ``OUTLIER`` takes their maximum (minimum): a small centre field against its immediate surround,
+     which removes dead and stuck pixels and salt-and-pepper noise.
 
 On an exact retina (white table, exact darkness) the table level is 0, the contrast is the retina,
 sigma is 0 (most squares are table, whose residual is exactly 0), ``G`` lies below ``GREY_LOW`` and no
@@ -75,13 +76,15 @@ def _shifted(x, axis, start, size):
     return x[tuple(idx)]
 
 
-def _edge_pad(xp, x, r, axes=(0, 1)):
-    """``x`` padded by ``r`` on ``axes`` with its edge squares; materialised on JAX (XLA's CPU loops
-    run slowly on a pad fused into many slices, as in ``tectum.detectors``)."""
+def _pad(xp, x, r, axes=(0, 1), linear=True):
+    """``x`` padded by ``r`` on ``axes``: continued linearly (odd reflection about the edge square,
+    ``x[-d] = 2 x[0] - x[d]``, so a light gradient runs on beyond the retina) or, with
+    ``linear=False``, by repeating the edge square. Materialised on JAX (XLA's CPU loops run slowly
+    on a pad fused into many slices, as in ``tectum.detectors``)."""
     pad = [(0, 0)] * x.ndim
     for a in axes:
         pad[a] = (r, r)
-    out = xp.pad(x, pad, mode="edge")
+    out = xp.pad(x, pad, mode="reflect", reflect_type="odd") if linear else xp.pad(x, pad, mode="edge")
     return jax.lax.optimization_barrier(out) if xp is jnp else out
 
 
@@ -99,27 +102,29 @@ def _window(xp, x, n, axis, op):
     return op(_shifted(cur, axis, 0, size), _shifted(cur, axis, n - span, size))
 
 
-def _filter(xp, x, r, op):
-    """``op`` over the ``(2r + 1)^2`` square window of every square, edge squares continued."""
+def _filter(xp, x, r, op, linear):
+    """``op`` over the ``(2r + 1)^2`` square window of every square (separable: rows, then columns),
+    the sheet continued beyond its edges as ``_pad`` says."""
     n = 2 * r + 1
     for axis in (0, 1):
-        x = _window(xp, _edge_pad(xp, x, r, (axis,)), n, axis, op)
+        x = _window(xp, _pad(xp, x, r, (axis,), linear), n, axis, op)
     return x
 
 
 def _mean3(xp, x):
-    """The centre field: mean over each square's 3 x 3 neighbourhood, edge squares continued."""
+    """The centre field: mean over each square's 3 x 3 neighbourhood, the sheet continued linearly."""
     for axis in (0, 1):
-        xp_ = _edge_pad(xp, x, 1, (axis,))
+        xp_ = _pad(xp, x, 1, (axis,))
         n = x.shape[axis]
         x = (_shifted(xp_, axis, 0, n) + _shifted(xp_, axis, 1, n) + _shifted(xp_, axis, 2, n)) / 3.0
     return x
 
 
 def _neighbours(xp, x):
-    """The minimum and maximum over each square's eight neighbours (itself excluded)."""
+    """The minimum and maximum over each square's eight neighbours (itself excluded; the edge squares
+    repeated beyond the sheet)."""
     h, w = x.shape[:2]
-    p = _edge_pad(xp, x, 1)
+    p = _pad(xp, x, 1, linear=False)
     ring = [p[1 + di:1 + di + h, 1 + dj:1 + dj + w] for di in (-1, 0, 1) for dj in (-1, 0, 1) if di or dj]
     lo, hi = ring[0], ring[0]
     for v in ring[1:]:
@@ -129,8 +134,13 @@ def _neighbours(xp, x):
 
 def background(retina, surround: int, xp=jnp):
     """The local table level ``b [H, W, *lanes]``: the opening (minimum, then maximum, over
-    ``(2 surround + 1)^2`` windows) of the 3 x 3 centre mean, capped at ``MAX_BACKGROUND``."""
-    b = _filter(xp, _filter(xp, _mean3(xp, retina), surround, xp.minimum), surround, xp.maximum)
+    ``(2 surround + 1)^2`` windows) of the 3 x 3 centre mean, capped at ``MAX_BACKGROUND``.
+
+    Beyond the retina the minimum repeats the edge squares (an object near the edge is not mirrored
+    into a bright hole) and the maximum continues its input linearly: exact on a linear gradient up
+    to the edges (the minimum of a ramp is the ramp moved by the window's half-size, the maximum
+    moves it back)."""
+    b = _filter(xp, _filter(xp, _mean3(xp, retina), surround, xp.minimum, False), surround, xp.maximum, True)
     return xp.clip(b, 0.0, MAX_BACKGROUND)
 
 
@@ -185,6 +195,6 @@ def adapt(retina, config, xp=jnp):
     y = xp.clip((retina - b) / (1.0 - b), 0.0, 1.0)
     lo, hi = _neighbours(xp, y)
     ramp = xp.clip((greyness(y, lo, xp) - GREY_LOW) / (GREY_HIGH - GREY_LOW), 0.0, 1.0)
-    y = xp.clip(y, lo - OUTLIER, hi + OUTLIER)
+    y = xp.where(y > hi + OUTLIER, hi, xp.where(y < lo - OUTLIER, lo, y))
     tau = xp.maximum(config.noise_gain * noise_level(y, xp), config.grey_threshold * ramp)
     return soft_threshold(y, tau, xp)

@@ -1,0 +1,155 @@
+"""The retina's adaptation stage (``tectum.adapt``): the identity on exact retinas, the same on numpy
+and JAX, equal to a brute-force sliding-window oracle, and what it is for: a grey table, a light
+gradient and dead pixels removed, the reflex's command kept, serial and parallel still agreeing."""
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from numpy.lib.stride_tricks import sliding_window_view
+
+import tectum
+from tectum import adapt as A
+from tectum import paper, serial
+from tectum.sim import scenes
+
+CONFIG = tectum.ReflexConfig()
+FAMILIES = (*scenes.GRASPABLE, "two", "three", "too_wide")
+SEED = 14
+NUMPY_JAX_TOL = 1e-4  # float64 numpy against float32 JAX, darkness units
+ORACLE_TOL = 1e-2  # the noise median's bisection (MEDIAN_RANGE / 2**MEDIAN_STEPS) moves tau a little
+
+
+def _clean(n_per_family=2):
+    return np.stack([s.retina for f in FAMILIES for s in scenes.generate(f, n_per_family, seed=SEED)]
+                    ).astype(np.float32)
+
+
+def _adapt_jax(retinas, config=CONFIG):
+    """``tectum.adapt.adapt`` on a batch ``[N, H, W]`` as the reflex runs it (lanes last)."""
+    f = jax.jit(lambda x, c: jnp.moveaxis(A.adapt(jnp.moveaxis(x, 0, -1), c), -1, 0))
+    return np.asarray(f(jnp.asarray(retinas), config))
+
+
+def _oracle(r, config=CONFIG):
+    """The module docstring's model written directly with sliding windows and ``np.median`` (float64)."""
+    def win(x, rad, fn, mode="odd"):  # separable: rows, then columns, continued by odd reflection or edge
+        for axis in (0, 1):
+            pad = [(rad, rad) if a == axis else (0, 0) for a in (0, 1)]
+            p = np.pad(x, pad, mode="edge") if mode == "edge" else np.pad(x, pad, mode="reflect", reflect_type="odd")
+            x = fn(sliding_window_view(p, 2 * rad + 1, axis=axis), axis=-1)
+        return x
+
+    def ring(x, fn):  # the eight neighbours, edge squares repeated
+        v = sliding_window_view(np.pad(x, 1, mode="edge"), (3, 3)).reshape(x.shape + (9,))
+        return fn(np.delete(v, 4, axis=-1), axis=-1)
+
+    r = r.astype(np.float64)
+    b = win(win(win(r, 1, np.mean), config.surround, np.min, "edge"), config.surround, np.max)
+    b = np.clip(b, 0, A.MAX_BACKGROUND)
+    y = np.clip((r - b) / (1 - b), 0, 1)
+    lo, hi = ring(y, np.min), ring(y, np.max)
+    dark = y > A.EDGE_EPS
+    g = (dark & (y < 1 - A.EDGE_EPS) & (lo > A.EDGE_EPS)).sum() / max(dark.sum(), 1)
+    y = np.where(y > hi + A.OUTLIER, hi, np.where(y < lo - A.OUTLIER, lo, y))
+    sigma = A.MAD_TO_SIGMA * np.median(np.abs(y - win(y, 1, np.mean)))
+    ramp = np.clip((g - A.GREY_LOW) / (A.GREY_HIGH - A.GREY_LOW), 0, 1)
+    tau = max(float(config.noise_gain) * sigma, float(config.grey_threshold) * ramp)
+    return np.where(y >= 2 * tau, y, np.clip(2 * (y - tau), 0, None))
+
+
+def _camera(retinas, seed=0, **levels):
+    return scenes.perturb(retinas, np.random.default_rng(seed), **levels)
+
+
+def test_identity_on_exact_retinas():
+    """An exact retina (white table, exact darkness): the stage changes no square, on every family
+    and on the paper's scenes, in numpy and in JAX."""
+    clean = np.concatenate([_clean(), np.stack([paper.retina(n) for n in sorted(paper.SCENES)])])
+    np.testing.assert_array_equal(_adapt_jax(clean), clean)
+    for r in clean[::5]:
+        np.testing.assert_array_equal(A.adapt(r.astype(np.float64), CONFIG, xp=np), r)
+
+
+@pytest.mark.parametrize("levels", [dict(noise=0.1), dict(blur=1.0), dict(table=0.3, gradient=0.3),
+                                    dict(shadow=0.3, dead=0.01),
+                                    dict(noise=0.05, blur=0.5, table=0.15, gradient=0.15)])
+def test_numpy_equals_jax_equals_oracle(levels):
+    """The serial organisation's numpy stage (float64), the reflex's JAX stage (float32, lanes last)
+    and a direct sliding-window oracle give the same adapted retina."""
+    x = _camera(_clean(1), seed=3, **levels)
+    par = _adapt_jax(x)
+    ser = np.stack([A.adapt(r.astype(np.float64), CONFIG, xp=np) for r in x])
+    ref = np.stack([_oracle(r) for r in x])
+    np.testing.assert_allclose(par, ser, atol=NUMPY_JAX_TOL)
+    np.testing.assert_allclose(ser, ref, atol=ORACLE_TOL)
+
+
+def test_unbatched_equals_lanes():
+    x = _camera(_clean(1)[:6], seed=4, noise=0.05, table=0.2)
+    one = np.stack([np.asarray(jax.jit(A.adapt)(jnp.asarray(r), CONFIG)) for r in x])
+    np.testing.assert_allclose(one, _adapt_jax(x), atol=1e-6)
+
+
+def test_grey_table_and_gradient_are_removed():
+    """A black object on a grey table of darkness t is ``t + (1 - t) r``: the stage inverts it
+    exactly. A linear light gradient on a bare table is removed exactly, up to the edges; beside an
+    object the surround's extreme corner may fall on it, so the table level is read a little high
+    or low there (and grey squares may raise the soft threshold): small errors on most retinas."""
+    clean = _clean(1)
+    np.testing.assert_allclose(_adapt_jax(_camera(clean, table=0.3)), clean, atol=1e-5)
+    empty = np.zeros((3, 50, 50), np.float32)
+    np.testing.assert_allclose(_adapt_jax(_camera(empty, gradient=0.3)), empty, atol=1e-5)
+    err = np.abs(_adapt_jax(_camera(clean, gradient=0.3)) - clean)
+    assert err.mean() < 2e-3 and np.mean(err.max(axis=(1, 2)) < 0.05) >= 0.8, err.max(axis=(1, 2))
+
+
+def test_dead_pixels_and_noise_on_an_empty_table_vanish():
+    empty = np.zeros((4, 50, 50), np.float32)
+    dead = _camera(empty, seed=1, dead=0.01)
+    assert (dead > 0).any()
+    assert np.abs(_adapt_jax(dead)).max() == 0.0
+    noisy = _camera(empty, seed=2, noise=0.1, table=0.3)
+    assert _adapt_jax(noisy).mean() < 0.02 * noisy.mean()
+
+
+def test_off_is_the_raw_retina():
+    x = _camera(_clean(1)[:4], seed=5, noise=0.1, table=0.2)
+    raw = CONFIG.replace(adapt=False)
+    np.testing.assert_array_equal(_adapt_jax(x, raw), x)
+    np.testing.assert_array_equal(np.asarray(tectum.sheets(x, raw).retina), x)
+    np.testing.assert_allclose(np.asarray(tectum.sheets(x).retina), _adapt_jax(x), atol=1e-6)
+
+
+def test_differentiable():
+    x = jnp.asarray(_camera(_clean(1)[:2], seed=6, noise=0.05, blur=0.5, table=0.15))
+    g = jax.grad(lambda r: jnp.sum(jnp.moveaxis(A.adapt(jnp.moveaxis(r, 0, -1), CONFIG), -1, 0) ** 2))(x)
+    assert np.isfinite(np.asarray(g)).all() and np.abs(np.asarray(g)).sum() > 0
+    gr = jax.grad(lambda r: jnp.sum(tectum.reflex(r).x))(x)
+    assert np.isfinite(np.asarray(gr)).all()
+
+
+def test_clean_commands_unchanged():
+    """On exact retinas the reflex's commands with the stage are those without it (it is the
+    identity there): the same numbers, on every family."""
+    clean = _clean(2)
+    on, off = tectum.reflex(clean), tectum.reflex(clean, CONFIG.replace(adapt=False))
+    for u, v in zip(on, off):
+        np.testing.assert_array_equal(np.asarray(u), np.asarray(v))
+
+
+def test_serial_equals_parallel_on_camera_retinas():
+    """The serial organisation reads the same adapted retina: the same commands on camera-like
+    retinas (every model together, at half the issue's levels)."""
+    from test_serial import agree
+
+    x = _camera(_clean(1), seed=7, noise=0.05, blur=0.5, table=0.15, gradient=0.15, shadow=0.15, dead=0.005)
+    par = tectum.reflex(x)
+    ok = [agree(tectum.GraspCommand(*(np.asarray(v)[n] for v in par)), serial.reflex(r)) for n, r in enumerate(x)]
+    assert np.mean(ok) >= 0.98, ok
+
+
+def test_config_checks_surround():
+    with pytest.raises(ValueError, match="surround"):
+        tectum.ReflexConfig(surround=0)
