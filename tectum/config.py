@@ -2,27 +2,55 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import Any, Optional
 
 import jax
 import jax.numpy as jnp
+import numpy as np
+
+from tectum.hand import HAND, Hand
 
 __all__ = ["ReflexConfig"]
 
 
-@dataclasses.dataclass(frozen=True)
+_HAND_FIELDS = tuple(f.name for f in dataclasses.fields(Hand))
+# The traced gains' domains: each is a rate, a cost or a threshold, never negative. temperature = 0 is
+# the hard winner-take-all (tectum.select).
+_DOMAINS = {"inhibition": 0.0, "temperature": 0.0, "bias_turn": 0.0, "bias_reach": 0.0, "clearance": 0.0,
+            "min_strength": 0.0}
+
+
+def _concrete(value):
+    """``value`` as a float64 numpy array when it is a concrete number or array; ``None`` for a tracer
+    (a config rebuilt inside ``jit`` or ``vmap``, checked where it was made) or anything else JAX may
+    put in a leaf's place."""
+    if value is None or isinstance(value, jax.core.Tracer):
+        return None
+    try:
+        return np.asarray(value, np.float64)
+    except (TypeError, ValueError):
+        return None
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class ReflexConfig:
     """Parameters of the grasp reflex; defaults are the paper's.
 
     Static fields fix array shapes (kernel sizes, map counts) and are part of the jit cache key; the
     traced fields are array leaves, so a sweep over them is a ``jax.vmap`` over configs.
 
+    Keyword arguments only. The hand is one field, ``hand`` (a ``tectum.hand.Hand``); its sizes read
+    as ``config.max_opening``, ``config.finger_length``, ``config.finger_width`` (read-only). Build a
+    config for another hand with ``ReflexConfig(hand=Hand(max_opening=7.0))`` or
+    ``config.replace(max_opening=7.0)`` (``replace`` routes the hand's field names into ``hand``);
+    ``ReflexConfig(max_opening=7.0)`` raises a ``TypeError`` that says so.
+
     Static:
-      max_opening: the hand's maximum finger opening ``w`` (paper Fig. 1: 5 units). It is the width of
-        the class a cells' excitatory region.
-      finger_length: ``l`` (5 units): the length of the class b cells and of the slot.
-      finger_width: ``fw`` (1 unit): the width of the class b cells' inhibitory row, and the palm's depth.
+      hand: the ``Hand`` (paper Fig. 1): ``max_opening`` is the width of the class a cells' excitatory
+        region, ``finger_length`` the length of the class b cells and of the slot, ``finger_width`` the
+        width of the class b cells' inhibitory row and the palm's depth.
       n_orient: cell orientations ``k * 2 pi / n_orient`` (paper: eight, every 45 degrees).
       n_openings: finger positions each class d (e) cell can report; the width command is their
         firing-weighted mean (openings ``max_opening * (j + 1) / n_openings``).
@@ -38,7 +66,8 @@ class ReflexConfig:
         over ``2 surround + 1`` squares: wider than any object the hand can hold).
     Traced:
       inhibition: gain of every inhibitory field relative to the excitatory ones (per unit area).
-      temperature: the soft winner-take-all's temperature, relative to the strongest region.
+      temperature: the soft winner-take-all's temperature, relative to the strongest region; 0 gives
+        the hard winner-take-all (equal shares among tied regions).
       bias_turn: awkwardness cost of turning the hand half a circle from the start pose.
       bias_reach: awkwardness cost of moving the palm across the whole retina.
       clearance: how far the fingers open beyond the object's estimated width, on each side.
@@ -48,11 +77,13 @@ class ReflexConfig:
         shadows).
       start_pose: the hand's resting ``(x, y, theta)`` in retina units and radians; ``None`` means
         CONVENTIONS.md's default for whatever retina it meets, ``(W, H / 2, pi)``.
+
+    Concrete traced values are checked at construction (``ValueError``): the gains finite and
+    non-negative, ``start_pose`` one finite pose of shape ``(3,)``. Values that are tracers (a config
+    built inside ``jit`` or ``vmap``) pass unchecked.
     """
 
-    max_opening: float = dataclasses.field(default=5.0, metadata=dict(static=True))
-    finger_length: float = dataclasses.field(default=5.0, metadata=dict(static=True))
-    finger_width: float = dataclasses.field(default=1.0, metadata=dict(static=True))
+    hand: Hand = dataclasses.field(default=HAND, metadata=dict(static=True))
     n_orient: int = dataclasses.field(default=8, metadata=dict(static=True))
     n_openings: int = dataclasses.field(default=5, metadata=dict(static=True))
     region_size: int = dataclasses.field(default=5, metadata=dict(static=True))
@@ -71,8 +102,8 @@ class ReflexConfig:
     start_pose: Optional[Any] = None
 
     def __post_init__(self):
-        if not (self.max_opening > 0 and self.finger_length > 0 and self.finger_width > 0):
-            raise ValueError("hand dimensions must be positive")
+        if not isinstance(self.hand, Hand):
+            raise TypeError(f"ReflexConfig.hand is a tectum.hand.Hand, got {type(self.hand).__name__}")
         if self.n_orient < 1 or self.n_orient % 2:
             raise ValueError(f"n_orient must be a positive even number (fingers face each other), got {self.n_orient}")
         if self.surround < 1:
@@ -81,17 +112,36 @@ class ReflexConfig:
             raise ValueError("n_openings must be >= 1 and region_size a positive odd number")
         if not 1 <= self.region_orients <= self.n_orient or self.region_orients % 2 == 0 and self.region_orients != self.n_orient:
             raise ValueError("region_orients must be odd and at most n_orient (or equal to n_orient)")
-        if self.start_pose is not None and not isinstance(self.start_pose, jax.core.Tracer):
-            sp = jnp.asarray(self.start_pose)
-            if sp.shape[-1:] != (3,):
-                raise ValueError(f"start_pose is (x, y, theta), got shape {sp.shape}")
+        for name, lowest in _DOMAINS.items():
+            v = _concrete(getattr(self, name))
+            if v is not None and not (np.all(np.isfinite(v)) and np.all(v >= lowest)):
+                raise ValueError(f"ReflexConfig.{name} must be finite and >= {lowest}, got {getattr(self, name)!r}")
+        sp = _concrete(self.start_pose)
+        if sp is not None and (sp.shape != (3,) or not np.all(np.isfinite(sp))):
+            raise ValueError(f"start_pose is one finite (x, y, theta), shape (3,), got shape {sp.shape}: a sweep "
+                             "over start poses replaces it inside the vmap (config.replace(start_pose=p))")
+
+    @property
+    def max_opening(self) -> float:
+        """``hand.max_opening``."""
+        return self.hand.max_opening
+
+    @property
+    def finger_length(self) -> float:
+        """``hand.finger_length``."""
+        return self.hand.finger_length
+
+    @property
+    def finger_width(self) -> float:
+        """``hand.finger_width``."""
+        return self.hand.finger_width
 
     @property
     def orientations(self):
         """Cell orientations in radians, ``[n_orient]``."""
         return [2 * math.pi * k / self.n_orient for k in range(self.n_orient)]
 
-    def resolved_start_pose(self, shape) -> jnp.ndarray:
+    def resolved_start_pose(self, shape) -> jax.Array:
         """The start pose ``[3]`` for a retina of ``shape = (H, W)``."""
         if self.start_pose is None:
             h, w = shape
@@ -99,7 +149,25 @@ class ReflexConfig:
         return jnp.asarray(self.start_pose, jnp.float32)
 
     def replace(self, **changes) -> "ReflexConfig":
+        """A copy with ``changes``; the hand's field names (``max_opening=...``) change ``hand``."""
+        moved = {k: changes.pop(k) for k in _HAND_FIELDS if k in changes}
+        if moved:
+            changes["hand"] = changes.get("hand", self.hand).replace(**moved)
         return dataclasses.replace(self, **changes)
+
+
+def _refuse_hand_fields(init):
+    @functools.wraps(init)
+    def __init__(self, *args, **kwargs):
+        moved = [k for k in _HAND_FIELDS if k in kwargs]
+        if moved:
+            raise TypeError(f"ReflexConfig({moved[0]}=...): the hand is one field now; write "
+                            f"ReflexConfig(hand=Hand({moved[0]}=...)) or config.replace({moved[0]}=...)")
+        init(self, *args, **kwargs)
+    return __init__
+
+
+ReflexConfig.__init__ = _refuse_hand_fields(ReflexConfig.__init__)
 
 
 jax.tree_util.register_dataclass(

@@ -1,0 +1,393 @@
+"""The reflex on real objects (``tectum.sim.objects``): issue 8's Done-means on one split, beside the
+baselines, with the exhaustive search on the true shape as yardstick, and per-object calibration data.
+
+  python -m bench.real --split urdf_train --n 100 --json bench/results/real_urdf_train.json
+  python -m bench.real --split rgb_train --n 80 --time-box 1200
+
+Per object (``records`` in the JSON; the split's objects in ``sim.objects.load``'s seeded order):
+  exhaustive_on_shape   does any pose of the 5 degree / 0.25 square / 0.5 width grid pass CONVENTIONS.md's
+                        soundness on the true shape (``sound``), how many (``n_sound``), the best one
+                        (``command``) and its native trial (``held``): does the judge's reading hold?
+  every method of ``bench.baselines``: its command, ``valid``, soundness on the retina
+                        (``tectum.hand.sound``) and on the true shape (``sim.objects.sound_on_shape``,
+                        with the hand's footprint areas), and its native trial (``held``; a command
+                        that is not valid is not attempted and fails).
+  reflex_forced         the reflex's command with ``valid`` forced True, tried in physics where the
+                        reflex declined: would the withheld command have held? (calibration only; a
+                        declined command is never a success in the rates).
+  object                silhouette area, height, mass, minimum-rotated-rectangle sides (``extent``).
+
+Summary (``done_means``): of objects with a sound grasp by the exhaustive search on the true shape
+(``graspable``), the share the reflex grasps soundly (true shape) and the share held in native trials;
+of the others, the share declined or failing in physics; calibration: how often the reflex withholds a
+command that would have held, and how often it issues one that fails. Targets (issue 8): >= 0.97 sound,
+>= 0.95 held, >= 0.95 declined-or-failing. The JSON is rewritten after every chunk of objects, so a
+time-boxed or killed run keeps what it measured.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from bench import _common, baselines
+from tectum import GraspCommand, ReflexConfig
+from tectum.hand import FINGER_TOL, INNER_MIN, PALM_TOL, SLOT_MIN, footprint
+from tectum.sim import objects as so
+from tectum.sim.trials import TrialConfig
+
+TARGETS = {"graspable_sound": 0.97, "graspable_held": 0.95, "ungraspable_declined_or_failing": 0.95}
+
+
+@jax.jit
+def _retina_footprint(retina, cmd):
+    """``(sound [n], Footprint [n])`` on the retina."""
+    from tectum.hand import sound
+    return jax.vmap(lambda r, c: (sound(r, c), footprint(r, c)))(retina, cmd)
+
+
+def commands(method, retina, key, cfg=ReflexConfig(), chunk=16):
+    """``GraspCommand`` of numpy ``[n]`` for ``method`` on ``retina [n, H, W]``, ``chunk`` at a time
+    (the last chunk padded with empty retinas, one compile)."""
+    f = baselines.METHODS[method]
+    n = len(retina)
+    pad = (-n) % chunk
+    full = np.concatenate([retina, np.zeros((pad,) + retina.shape[1:], retina.dtype)]) if pad else retina
+    parts = [jax.tree_util.tree_map(np.asarray, f(jnp.asarray(full[i:i + chunk]), jax.random.fold_in(key, i), config=cfg))
+             for i in range(0, len(full), chunk)]
+    return GraspCommand(*(np.concatenate([getattr(p, k) for p in parts])[:n] for k in GraspCommand._fields))
+
+
+def command_rows(cmd):
+    """``[n, 4]`` float64 rows (x, y, theta, width) of a ``GraspCommand``."""
+    return np.stack([cmd.x, cmd.y, cmd.theta, cmd.width], 1).astype(np.float64)
+
+
+def trials(objs, rows, attempted, tcfg, engine="native"):
+    """``{success, lift, stable, blocked}`` (``[n]`` each): ``sim.objects.grasp_trials`` (each object
+    with its own height and mass) on the attempted rows only; the others fail, are not simulated,
+    and have ``lift`` 0."""
+    n = len(objs)
+    attempted = np.asarray(attempted, bool) & np.all(np.isfinite(rows), 1)
+    out = {"success": np.zeros(n, bool), "lift": np.zeros(n), "stable": np.ones(n, bool), "blocked": np.zeros(n, bool)}
+    idx = np.flatnonzero(attempted)
+    if len(idx):
+        res = so.grasp_trials([objs[i] for i in idx], rows[idx], tcfg, engine=engine)
+        out["success"][idx], out["lift"][idx], out["stable"][idx] = res.success, res.lift, res.stable
+        out["blocked"][idx] = res.blocked & res.attempted
+    return out
+
+
+def sound_true(objs, cmd, rcfg=ReflexConfig()):
+    """``[n]`` bool: ``cmd`` (a ``GraspCommand`` ``[n]``) valid and sound on each object's true shape."""
+    rows, valid = command_rows(cmd), np.asarray(cmd.valid, bool)
+    return valid & np.array([so.sound_on_shape(o, rows[i:i + 1], max_opening=rcfg.max_opening,
+                                               finger_length=rcfg.finger_length,
+                                               finger_width=rcfg.finger_width).sound[0] for i, o in enumerate(objs)])
+
+
+def _held_part(obj, command, rcfg):
+    """What the slot holds at ``command``: the object's extent across the slot (``held_width``: a tight
+    fit when near the opening) and along it (``held_length``: from ``held_from`` to ``held_to``, in the
+    hand frame's ``s``; a short part when much under the finger length)."""
+    import shapely
+
+    from tectum.hand import parts, rect_polygon
+
+    x, y, th, w = command
+    slot = shapely.Polygon(rect_polygon(th, (x, y), parts(w, rcfg.finger_length, rcfg.finger_width)["slot"]))
+    inside = obj.shape.intersection(slot)
+    if inside.is_empty:
+        return {}
+    pts = np.concatenate([np.asarray(g.exterior.coords) for g in getattr(inside, "geoms", [inside]) if g.geom_type == "Polygon"])
+    d = pts - [x, y]
+    s_, t_ = d @ [math.cos(th), math.sin(th)], d @ [-math.sin(th), math.cos(th)]
+    return {"held_width": float(t_.max() - t_.min()), "held_length": float(s_.max() - s_.min()),
+            "held_from": float(s_.min()), "held_to": float(s_.max())}
+
+
+def _extent(obj):
+    xy = np.asarray(obj.shape.minimum_rotated_rectangle.exterior.coords)
+    return sorted(float(v) for v in np.linalg.norm(np.diff(xy, axis=0), axis=1)[:2])
+
+
+def evaluate_chunk(objs, methods, key, rcfg, tcfg, engine="native"):
+    """Records (one dict an object) for ``objs``."""
+    retina = np.stack([o.retina for o in objs]).astype(np.float32)
+    recs = [{"name": o.name, "split": o.split, "area": o.area, "height": o.height, "mass": o.mass,
+             "extent": _extent(o), "holes": len(o.holes), "rings": len(o.polygons),
+             "pose_probability": o.pose_probability} for o in objs]
+    search = [so.exhaustive_on_shape(o, max_opening=rcfg.max_opening, finger_length=rcfg.finger_length,
+                                     finger_width=rcfg.finger_width) for o in objs]
+    ex_rows = np.stack([s.command for s in search])
+    ex_ok = np.array([s.sound for s in search])
+    t = trials(objs, ex_rows, ex_ok, tcfg, engine)
+    for o, r, s, h, li in zip(objs, recs, search, t["success"], t["lift"]):
+        r["exhaustive_on_shape"] = {"sound": s.sound, "n_sound": s.n_sound, "command": s.command,
+                                    "score": s.score, "held": bool(h), "lift": float(li),
+                                    **(_held_part(o, s.command, rcfg) if s.sound else {})}
+    for m in methods:
+        cmd = commands(m, retina, key, rcfg)
+        rows, valid = command_rows(cmd), np.asarray(cmd.valid, bool)
+        ok_r, fp_r = (jax.tree_util.tree_map(np.asarray, v) for v in
+                      _retina_footprint(jnp.asarray(retina), GraspCommand(*(jnp.asarray(v) for v in cmd))))
+        shape_fp = [so.sound_on_shape(o, rows[i:i + 1], max_opening=rcfg.max_opening,
+                                      finger_length=rcfg.finger_length, finger_width=rcfg.finger_width)
+                    for i, o in enumerate(objs)]
+        finite = np.all(np.isfinite(rows), 1)
+        t = trials(objs, rows, valid, tcfg, engine)
+        held, lift, blocked = t["success"], t["lift"], t["blocked"]
+        if m == "reflex":
+            declined = ~valid & finite
+            t = trials(objs, rows, declined, tcfg, engine)
+            f_held, f_lift, f_blocked = t["success"], t["lift"], t["blocked"]
+        for i, r in enumerate(recs):
+            sf = shape_fp[i]
+            r[m] = {"command": rows[i], "valid": bool(valid[i]), "strength": float(cmd.strength[i]),
+                    "sound_retina": bool(ok_r[i] & valid[i]), "sound_true": bool(sf.sound[0] & valid[i]),
+                    "retina_footprint": {k: float(getattr(fp_r, k)[i]) for k in fp_r._fields},
+                    "true_footprint": {k: float(getattr(sf, k)[0]) for k in ("slot", "inner", "left", "right", "palm")},
+                    "sound_true_ignoring_valid": bool(sf.sound[0]),
+                    "held": bool(held[i]), "lift": float(lift[i]), "blocked": bool(blocked[i])}
+            if m == "reflex" and declined[i]:
+                r["reflex_forced"] = {"held": bool(f_held[i]), "lift": float(f_lift[i]), "blocked": bool(f_blocked[i])}
+    return recs
+
+
+def _rate(mask, of):
+    n = int(np.sum(of))
+    return {"rate": float(np.sum(mask & of) / n) if n else None, "count": int(np.sum(mask & of)), "of": n}
+
+
+def summarise(records, methods):
+    """The Done-means and calibration numbers over ``records``."""
+    g = np.array([r["exhaustive_on_shape"]["sound"] for r in records], bool)
+    out = {"n": len(records), "graspable": int(g.sum()), "ungraspable": int((~g).sum())}
+    ex_held = np.array([r["exhaustive_on_shape"]["held"] for r in records], bool)
+    out["exhaustive_on_shape_held_given_graspable"] = _rate(ex_held, g)
+    per = {}
+    for m in methods:
+        v = np.array([r[m]["valid"] for r in records], bool)
+        st = np.array([r[m]["sound_true"] for r in records], bool)
+        sr = np.array([r[m]["sound_retina"] for r in records], bool)
+        h = np.array([r[m]["held"] for r in records], bool)
+        per[m] = {"graspable_sound": _rate(st, g), "graspable_held": _rate(h, g),
+                  "ungraspable_declined_or_failing": _rate(~v | ~h, ~g),
+                  "sound_true": _rate(st, np.ones_like(g)), "sound_retina": _rate(sr, np.ones_like(g)),
+                  "held": _rate(h, np.ones_like(g)), "valid": _rate(v, np.ones_like(g))}
+    out["methods"] = per
+    if "reflex" in methods:
+        v = np.array([r["reflex"]["valid"] for r in records], bool)
+        h = np.array([r["reflex"]["held"] for r in records], bool)
+        forced = np.array([r.get("reflex_forced", {}).get("held", False) for r in records], bool)
+        out["calibration"] = {
+            "withheld_would_hold": _rate(forced & ~v, ~v),  # of declined commands, the share that held when forced
+            "withheld_would_hold_of_all": _rate(forced & ~v, np.ones_like(v)),
+            "issued_fails": _rate(~h & v, v),  # of issued commands, the share that failed in physics
+            "issued_fails_of_all": _rate(~h & v, np.ones_like(v)),
+        }
+        rf = per["reflex"]
+        out["done_means"] = {k: {"value": rf[k]["rate"], "target": t,
+                                 "met": rf[k]["rate"] is not None and rf[k]["rate"] >= t} for k, t in TARGETS.items()}
+    return out
+
+
+def _features(rec, result, rcfg=ReflexConfig()):
+    """Shape features of a graspable object from its exhaustive pose: ``tight`` (the part held is at least
+    ``opening - 1`` across: under half a square spare a side), ``short`` (the part reaches less than
+    ``l / 2`` along the fingers, or starts beyond the first square: a fingertip grasp), ``wide`` (the whole
+    object's narrow side exceeds the opening: only a part can be held), ``few`` (< 50 sound poses)."""
+    ex = rec["exhaustive_on_shape"]
+    if "held_width" not in ex:  # records from before held_part: the object is reloaded (deterministic)
+        obj = so.load_object(rec["split"], rec["name"], result["seed"], cell=result.get("cell_cm", 1.0))
+        ex.update(_held_part(obj, np.asarray(ex["command"], float), rcfg))
+    return {"tight": ex["held_width"] >= ex["command"][3] - 1.0,
+            "short": ex["held_length"] < rcfg.finger_length / 2 or ex["held_from"] > 1.0,
+            "wide": rec["extent"][0] > rcfg.max_opening, "few": ex["n_sound"] < 50}
+
+
+def _why(rec, m="reflex"):
+    """Why method ``m`` did not hold a graspable object: declined (the veto's part), unsound, or physics."""
+    r = rec[m]
+    fp = r["retina_footprint"]
+    if not r["valid"]:
+        if max(fp["left"], fp["right"]) > FINGER_TOL or fp["palm"] > PALM_TOL:
+            why = "declined: finger or palm on the object (retina)"
+        elif fp["slot"] < SLOT_MIN or fp["inner"] < INNER_MIN:
+            why = "declined: slot or its inner half too empty (retina)"
+        else:
+            why = "declined: nothing graspable excited"
+        return why + (", forced command held" if rec.get("reflex_forced", {}).get("held") else "")
+    if not r["sound_true"]:
+        tf = r["true_footprint"]
+        return "issued, unsound on the true shape (" + ("finger/palm on it" if max(tf["left"], tf["right"], tf["palm"]) > 0.3 else "slot too empty") + ")"
+    return "issued, sound, failed in physics" + (" (blocked: landed on it)" if r["blocked"] else "")
+
+
+def failure_modes(result) -> str:
+    """Markdown: the reflex's failures on the graspable objects of ``result`` (a ``bench.real`` JSON),
+    by cause and shape feature, and where the exhaustive pose itself fails in physics."""
+    from collections import Counter
+
+    recs = result["records"]
+    g = [r for r in recs if r["exhaustive_on_shape"]["sound"]]
+    feats = {r["name"]: _features(r, result) for r in g}
+    s = result["summary"]
+    lines = [f"### {result['split']}: {len(recs)} objects, {len(g)} graspable (exhaustive search on the true shape)", "",
+             f"- reflex on graspable: sound {s['methods']['reflex']['graspable_sound']['rate']:.3f}, "
+             f"held {s['methods']['reflex']['graspable_held']['rate']:.3f}; on the rest declined or failing "
+             f"{s['methods']['reflex']['ungraspable_declined_or_failing']['rate']}",
+             f"- exhaustive pose (true shape) held in physics: {s['exhaustive_on_shape_held_given_graspable']['rate']:.3f}",
+             f"- calibration: withheld a command that would have held {s['calibration']['withheld_would_hold']['count']}"
+             f"/{s['calibration']['withheld_would_hold']['of']} declined; issued one that failed "
+             f"{s['calibration']['issued_fails']['count']}/{s['calibration']['issued_fails']['of']} issued", "",
+             "| feature of the graspable object | objects | reflex held | exhaustive pose held |", "|---|---|---|---|"]
+    for k, label in (("tight", "tight fit (< 0.5 spare a side)"), ("short", "short part / fingertip grasp"),
+                     ("wide", "wider than the opening overall"), ("few", "few sound poses (< 50)")):
+        sub = [r for r in g if feats[r["name"]][k]]
+        if sub:
+            lines.append(f"| {label} | {len(sub)} | {np.mean([r['reflex']['held'] for r in sub]):.2f} | "
+                         f"{np.mean([r['exhaustive_on_shape']['held'] for r in sub]):.2f} |")
+    causes = Counter(_why(r) for r in g if not r["reflex"]["held"])
+    lines += ["", "| why the reflex did not hold a graspable object | objects |", "|---|---|"]
+    lines += [f"| {c} | {n} |" for c, n in causes.most_common()]
+    bad = [r for r in g if not r["exhaustive_on_shape"]["held"]]
+    if bad:
+        kinds = Counter("+".join(k for k, v in feats[r["name"]].items() if v) or "none" for r in bad)
+        lines += ["", f"Exhaustive poses that failed in physics ({len(bad)}), by feature: "
+                  + ", ".join(f"{k} {n}" for k, n in kinds.most_common())]
+    return "\n".join(lines)
+
+
+def figure(result, path, k=12):
+    """A grid of ``k`` graspable objects of ``result`` (reflex failures first): the retina, the true
+    outline, the reflex's command (orange; grey dashed where declined) and the exhaustive pose (green)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from tectum import plot
+
+    g = [r for r in result["records"] if r["exhaustive_on_shape"]["sound"]]
+    pick = ([r for r in g if not r["reflex"]["held"]] + [r for r in g if r["reflex"]["held"]])[:k]
+    cols = 4
+    fig, axes = plt.subplots((len(pick) + cols - 1) // cols, cols, figsize=(3 * cols, 3.1 * ((len(pick) + cols - 1) // cols)),
+                             squeeze=False)
+    for ax, r in zip(axes.ravel(), pick):
+        obj = so.load_object(r["split"], r["name"], result["seed"], cell=result.get("cell_cm", 1.0))
+        plot.retina(ax, obj.retina)
+        for ring in obj.polygons + obj.holes:
+            ax.plot(*np.vstack([ring, ring[:1]]).T, color="tab:blue", lw=0.8)
+        ex = np.asarray(r["exhaustive_on_shape"]["command"], float)
+        plot.hand(ax, GraspCommand(*ex, 0.0, True), colour="tab:green", alpha=0.5)
+        rc = np.asarray(r["reflex"]["command"], float)
+        if np.all(np.isfinite(rc)):
+            plot.hand(ax, GraspCommand(*rc, 0.0, True), colour="tab:orange" if r["reflex"]["valid"] else "0.6",
+                      alpha=0.7 if r["reflex"]["valid"] else 0.4)
+        c = np.mean(np.concatenate(obj.polygons), 0)
+        ax.set_xlim(c[0] - 11, c[0] + 11)
+        ax.set_ylim(c[1] - 11, c[1] + 11)
+        state = "held" if r["reflex"]["held"] else ("declined" if not r["reflex"]["valid"] else "failed")
+        ax.set_title(f"{r['name'][-24:]}: reflex {state}, exh. {'held' if r['exhaustive_on_shape']['held'] else 'dropped'}",
+                     fontsize=7)
+        ax.tick_params(labelsize=6)
+    for ax in axes.ravel()[len(pick):]:
+        ax.axis("off")
+    fig.suptitle(f"{result['split']}: reflex (orange; grey = declined) and the exhaustive pose on the true shape (green)",
+                 fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--split", default="urdf_train", choices=so.TRAINING,
+                   help="a training split (held-out splits are not for development)")
+    p.add_argument("--n", type=int, default=100, help="objects (the split's first n in its seeded order)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--cell", type=float, default=1.0, help="cm a retina square (sim.objects' scales)")
+    p.add_argument("--chunk", type=int, default=16, help="objects per chunk (JSON rewritten after each)")
+    p.add_argument("--methods", nargs="+", default=list(baselines.METHODS))
+    p.add_argument("--engine", choices=("native", "mjx"), default="native")
+    p.add_argument("--time-box", type=float, default=None, help="seconds: stop after the chunk that passes it")
+    p.add_argument("--json", default="out/real.json")
+    p.add_argument("--modes", nargs="+", metavar="JSON", default=None,
+                   help="print the failure modes (markdown) of finished runs' JSON and exit")
+    p.add_argument("--figure", default=None, metavar="PNG", help="with --modes: draw the first JSON's objects here")
+    a = p.parse_args(argv)
+    if a.modes and a.figure:
+        import json
+        figure(json.load(open(a.modes[0])), a.figure)
+    if a.modes:
+        import json
+        text = "\n\n".join(failure_modes(json.load(open(path))) for path in a.modes)
+        print(text)
+        return text
+    _common.use_cache()
+    if "reflex" in a.methods:
+        a.methods = ["reflex"] + [m for m in a.methods if m != "reflex"]
+    rcfg, tcfg = ReflexConfig(), TrialConfig()
+    key = jax.random.PRNGKey(a.seed)
+    names = so.names(a.split)
+    order = np.random.default_rng(a.seed).permutation(len(names))[:a.n]
+    result = {"program": "bench.real", "machine": _common.machine(), "split": a.split, "seed": a.seed,
+              "cell_cm": a.cell, "engine": a.engine, "methods": a.methods, "n_requested": a.n,
+              "definitions": {
+                  "graspable": "exhaustive_on_shape finds a pose sound on the true shape (CONVENTIONS.md: fingers and "
+                               "palm <= 6% covered, slot >= 20%, inner half >= 4%, hand on the retina)",
+                  "held": "native MuJoCo trial success with the object's height and mass; not valid: not attempted",
+                  "withheld_would_hold": "of objects where the reflex declined, the share whose command, forced, held",
+                  "issued_fails": "of objects where the reflex issued a command, the share that failed in physics"},
+              "skipped": [], "records": []}
+    prog = _common.Progress(len(order), a.split)
+    t0 = time.perf_counter()
+    for start in range(0, len(order), a.chunk):
+        objs = []
+        for i in order[start:start + a.chunk]:
+            try:
+                obj = so.load_object(a.split, names[i], a.seed, cell=a.cell)
+            except ValueError as e:  # does not fit the retina with the hand round it
+                result["skipped"].append({"name": names[i], "reason": str(e)})
+                continue
+            if len(obj.polygons) > tcfg.max_objects:  # a silhouette in pieces: each piece a body in the trials
+                result["skipped"].append({"name": names[i], "reason": f"{len(obj.polygons)} separate pieces"})
+                continue
+            objs.append(obj)
+        if objs:
+            result["records"] += evaluate_chunk(objs, a.methods, jax.random.fold_in(key, start), rcfg, tcfg, a.engine)
+        result["summary"] = summarise(result["records"], a.methods)
+        result["elapsed_s"] = time.perf_counter() - t0
+        _common.write_json(a.json, result)
+        prog.update(len(order[start:start + a.chunk]))
+        if a.time_box and time.perf_counter() - t0 > a.time_box:
+            result["stopped"] = f"time box {a.time_box} s passed after {len(result['records'])} objects"
+            _common.write_json(a.json, result)
+            break
+    prog.close()
+    print(table(result))
+    return result
+
+
+def table(result):
+    s = result["summary"]
+    lines = [f"{result['split']}: {s['n']} objects, {s['graspable']} graspable by exhaustive search on the true shape "
+             f"(its best pose held {s['exhaustive_on_shape_held_given_graspable']['rate']})",
+             f"{'method':<18}{'G sound':>9}{'G held':>9}{'notG decl/fail':>16}{'sound':>8}{'held':>8}{'valid':>8}"]
+    for m, r in s["methods"].items():
+        f = lambda k: "   -" if r[k]["rate"] is None else f"{r[k]['rate']:.3f}"
+        lines.append(f"{m:<18}{f('graspable_sound'):>9}{f('graspable_held'):>9}{f('ungraspable_declined_or_failing'):>16}"
+                     f"{f('sound_true'):>8}{f('held'):>8}{f('valid'):>8}")
+    if "calibration" in s:
+        c = s["calibration"]
+        lines.append(f"reflex withheld a command that would have held: {c['withheld_would_hold']['count']} of "
+                     f"{c['withheld_would_hold']['of']} declined; issued one that failed: {c['issued_fails']['count']} of "
+                     f"{c['issued_fails']['of']} issued")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    main()
