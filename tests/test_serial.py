@@ -131,14 +131,17 @@ def test_numpy_footprint_matches_hand_footprint():
 def test_no_dense_maps_cost_follows_active_cells():
     """The same object on a 50 x 50 and on a 4000 x 4000 retina (start pose and reach bias moved
     with it): the same command, shifted, and the big retina's peak memory exceeds the small one's by
-    less than one byte per square. A single float32 map of one orientation would be four."""
+    less than one byte per square. A single float32 map of one orientation would be four. The tectal
+    lists are what is measured: the retina's adaptation (a dense stage of the retina's own, before
+    them) is off."""
     small = paper.retina("fig5")
     peaks, commands = [], []
     for side in (50, 4000):
         offset = (side - 50) // 2
         retina = np.zeros((side, side), np.float32)
         retina[offset:offset + 50, offset:offset + 50] = small
-        cfg = CONFIG.replace(start_pose=(50.0 + offset, 25.0 + offset, math.pi), bias_reach=side / 50)
+        cfg = CONFIG.replace(start_pose=(50.0 + offset, 25.0 + offset, math.pi), bias_reach=side / 50,
+                             adapt=False)
         tracemalloc.start()
         cmd = serial.reflex(retina, cfg)
         peaks.append(tracemalloc.get_traced_memory()[1])
