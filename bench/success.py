@@ -25,6 +25,14 @@ the yardstick: ``graspable`` is the share of objects where it finds a sound pose
 is ``real``, kept out of ``all`` (issue 4's targets are on the drawn families). ``bench.real`` gives
 the per-object data and issue 8's Done-means on one split.
 
+Sensor sweep (``--sensors``, issue 14): instead of the baselines and trials, the reflex on every
+family's retinas as a camera gives them (``tectum.sim.scenes.perturb``: each model at each level of
+``sweep()``, then ``done_all``: noise, blur, table and gradient together at half their top levels), with
+the retina's adaptation stage (``adapted``, the default) and without it (``raw``,
+``ReflexConfig(adapt=False)``); soundness judged by ``tectum.hand.sound`` on the scene's clean
+retina (the true picture, not the one the reflex saw), ``clean`` the soundness on the clean retina
+itself. Trials are not run in this mode.
+
 Compute per grasp (``bench.baselines.compute``): FLOPs from XLA's cost analysis of the one-scene
 program, and wall time per grasp measured here (commands computed in fixed chunks of ``--chunk``
 scenes after one warm-up chunk, so no compile is timed). For the exhaustive search the FLOPs of the
@@ -52,6 +60,7 @@ from bench import _common, _trials, baselines
 from tectum.sim import scenes as sim_scenes
 from tectum.sim.trials import TrialConfig
 from tectum import GraspCommand, ReflexConfig
+from tectum import reflex as tectum_reflex
 from tectum.hand import SLOT_MIN, footprint, sound
 
 MULTI = ("two", "three")
@@ -103,6 +112,57 @@ def _commands(name, retina, key, cfg, chunk, exhaustive_chunk=4):
         t += time.perf_counter() - t0
     cmd = jax.tree_util.tree_map(lambda *v: np.concatenate([np.asarray(a) for a in v])[:n], *parts)
     return GraspCommand(*cmd), t
+
+
+def _sensor_sweep(families, a, rcfg):
+    """``--sensors``: soundness per family, perturbation and level, adapted and raw (module docstring);
+    the JSON is rewritten after every family."""
+    raw = rcfg.replace(adapt=False)
+    sweeps = sim_scenes.sweep() + [("done_all", 0.5, {m: max(sim_scenes.LEVELS[m]) / 2
+                                                      for m in ("noise", "blur", "table", "gradient")})]
+    result = {"program": "bench.success --sensors", "machine": _common.machine(), "n_per_family": a.n,
+              "seed": a.seed, "levels": {k: list(v) for k, v in sim_scenes.LEVELS.items()},
+              "definitions": {"soundness": "tectum.hand.sound of the reflex's command on the clean retina "
+                                           "(invalid counts as unsound)",
+                              "done_all": "noise, blur, table, gradient together at half their top levels"},
+              "families": {}}
+    prog = _common.Progress(len(families) * (len(sweeps) + 1), "sensors")
+
+    def soundness(x, clean, cfg):
+        cmd = tectum_reflex(jnp.asarray(x), cfg)
+        ok, _ = _geometry(jnp.asarray(clean), cmd)
+        return float(np.mean(np.asarray(ok) & np.asarray(cmd.valid)))
+
+    for fi, fam in enumerate(families):
+        if fam in REAL:
+            from tectum.sim import objects as so
+            clean = np.stack([o.retina for o in so.load(fam, a.n, seed=a.seed)]).astype(np.float32)
+        else:
+            clean = np.stack([s.retina for s in sim_scenes.generate(fam, a.n, seed=a.seed * 1000 + fi)]).astype(np.float32)
+        out = {"n": len(clean), "clean": {"adapted": soundness(clean, clean, rcfg), "raw": soundness(clean, clean, raw)}}
+        prog.update(1, f"{fam}: clean")
+        for si, (model, level, kw) in enumerate(sweeps):
+            x = sim_scenes.perturb(clean, np.random.default_rng([a.seed, fi, si]), **kw)
+            out.setdefault(model, {})[str(level)] = {"adapted": soundness(x, clean, rcfg),
+                                                     "raw": soundness(x, clean, raw)}
+            prog.update(1, f"{fam}: {model} {level}")
+        result["families"][fam] = out
+        _common.write_json(a.json, result)
+    prog.close()
+    print(_sensor_table(result))
+    return result
+
+
+def _sensor_table(result):
+    fams = result["families"]
+    cols = ["clean"] + [f"{m} {lv}" for m, d in next(iter(fams.values())).items() if isinstance(d, dict)
+                        and m != "clean" for lv in d]
+    lines = ["soundness adapted/raw (n=%d a family)" % result["n_per_family"],
+             f"{'family':<12}" + "".join(f"{c:>16}" for c in cols)]
+    for f, r in fams.items():
+        cells = [r["clean"]] + [r[m][lv] for m, d in r.items() if isinstance(d, dict) and m != "clean" for lv in d]
+        lines.append(f"{f:<12}" + "".join(f"{c['adapted']:>8.3f}/{c['raw']:.3f}" for c in cells))
+    return "\n".join(lines)
 
 
 def _plot(result, path):
@@ -219,6 +279,8 @@ def main(argv=None):
                    help="scenes per step of the exhaustive search (default 4 on the CPU, 32 elsewhere)")
     p.add_argument("--map-batch", type=int, default=None,
                    help="MJX trials per vmap inside lax.map (default: sim's on the CPU, the whole batch elsewhere)")
+    p.add_argument("--sensors", action="store_true",
+                   help="soundness under the camera models (tectum.sim.scenes.perturb), adapted and raw; no trials")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", default="out/success.json")
     p.add_argument("--png", default=None, help="plot (default: the JSON path with .png)")
@@ -234,6 +296,8 @@ def main(argv=None):
         p.error(f"unknown families {unknown}; known: {list(sim_scenes.FAMILIES) + list(REAL)}")
     _common.use_cache()
     devices = _common.select_device(a.device)
+    if a.sensors:
+        return _sensor_sweep(families, a, ReflexConfig())
     engine = a.engine if a.engine != "auto" else ("native" if devices[0].platform == "cpu" else "mjx")
     png = a.png or (os.path.splitext(a.json)[0] + ".png" if a.json else None)
     rcfg, tcfg = ReflexConfig(), TrialConfig()
