@@ -1,6 +1,7 @@
-"""The reflex, composed: retina -> detectors (a, b) -> concurrence (d, e, c) -> selection -> motor.
+"""The reflex, composed: retina -> adaptation -> detectors (a, b) -> concurrence (d, e, c) -> selection -> motor.
 
-Every stage is a pure function of one retina ``[H, W]``; ``stages`` is the one sequence of them (with a
+Every stage is a pure function of one retina ``[H, W]`` (the first, ``tectum.adapt``, is the retina's
+own adaptation, the same in both layouts); ``stages`` is the one sequence of them (with a
 ``jax.named_scope`` per stage, so a profile reads like the paper's Fig. 2), run in either of two
 layouts (``Stages``):
 
@@ -22,6 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from tectum import _lanes
+from tectum.adapt import adapt
 from tectum._numerics import RANGE_TOL
 from tectum.concurrence import concurrence, finger_room
 from tectum.config import ReflexConfig
@@ -36,6 +38,8 @@ __all__ = ["Sheets", "Stages", "SHEETS", "LANES", "stages", "reflex", "sheets", 
 class Sheets(NamedTuple):
     """Every intermediate map of one reflex (leading batch dimensions as the retina's).
 
+    retina: ``[H, W]`` the adapted retina the detectors read (``tectum.adapt``; the input itself with
+      ``config.adapt = False``); a retina that is not one (non-finite, outside [0, 1]) as zeros.
     a, b: ``[K, H, W]`` class a (tongue) and class b (inward boundedness) firing.
     d, e: ``[n_openings, K, H, W]`` left- and right-finger concurrence, one per finger opening.
     c: ``[K, H, W]`` palm cells (concurrent d and e).
@@ -44,6 +48,7 @@ class Sheets(NamedTuple):
     membership: ``[K, H, W]`` each cell's share of the chosen region.
     command: the ``GraspCommand``.
     """
+    retina: jax.Array
     a: jax.Array
     b: jax.Array
     d: jax.Array
@@ -85,14 +90,15 @@ def stages(retina: jax.Array, config: ReflexConfig, layout: Stages = SHEETS, see
       layout: ``SHEETS`` or ``LANES``.
       seen: bool like ``retina``, the squares it saw (default: all; see ``reflex``).
     Returns:
-      ``(maps, command)``: ``maps = (a, b, c, left, right, regions, winner, membership)`` in the
+      ``(maps, command)``: ``maps = (adapted, a, b, c, left, right, regions, winner, membership)`` in the
       layout's form, and the ``GraspCommand`` (leaves ``[*lanes]``), valid only where the retina was
       a retina (every value finite and in [0, 1], up to ``RANGE_TOL``), the motor stage's footprint
       check passed and the chosen region fired above ``config.min_strength``. A retina that is not
       is read as empty.
     """
     readable = jnp.all(jnp.isfinite(retina) & (retina >= -RANGE_TOL) & (retina <= 1.0 + RANGE_TOL), axis=(0, 1))
-    clean = jnp.where(readable, retina, 0.0)
+    with jax.named_scope("adapt"):
+        clean = adapt(jnp.where(readable, retina, 0.0), config)
     with jax.named_scope("detectors"):
         a, b = layout.detectors(clean, config)
     with jax.named_scope("concurrence"):
@@ -102,12 +108,12 @@ def stages(retina: jax.Array, config: ReflexConfig, layout: Stages = SHEETS, see
     with jax.named_scope("motor_command"):
         cmd = layout.motor(clean, c, left, right, membership, strength, config, seen)
     cmd = cmd._replace(valid=readable & cmd.valid & (strength > config.min_strength))
-    return (a, b, c, left, right, regions, winner, membership), cmd
+    return (clean, a, b, c, left, right, regions, winner, membership), cmd
 
 
 def _sheets_one(retina: jax.Array, seen: jax.Array, config: ReflexConfig) -> Sheets:
-    (a, b, c, d, e, regions, winner, membership), cmd = stages(retina, config, SHEETS, seen)
-    return Sheets(a, b, d, e, c, regions, winner, membership, cmd)
+    (adapted, a, b, c, d, e, regions, winner, membership), cmd = stages(retina, config, SHEETS, seen)
+    return Sheets(adapted, a, b, d, e, c, regions, winner, membership, cmd)
 
 
 def check_retina(retina) -> jax.Array:
