@@ -85,17 +85,18 @@ def motor_command(retina, c, d, e, membership, strength, config):
     return command_from_openings(retina, list(c), list(o_left), list(o_right), list(membership), strength, config)
 
 
-def _clear(retina, commands, config):
-    """``tectum.hand.clear`` of every candidate command: leaves ``[n, *lanes]``, returns ``[n, *lanes]``
-    (one footprint program for all candidates, not one per candidate)."""
-    from tectum.hand import clear
+def _fitted(retina, commands, config):
+    """``tectum.fit.fit`` of every candidate command: leaves ``[n, *lanes]``; returns
+    ``(x, y, width, ok)``, each ``[n, *lanes]`` (the edge ramps computed once per retina)."""
+    from tectum.fit import edge_ramps, fit
 
-    each = jax.vmap(clear, in_axes=(None, 0, None))
+    each = jax.vmap(fit, in_axes=(None, 0, None))
     if retina.ndim == 2:
-        return each(retina, commands, config)
+        return each(edge_ramps(retina), commands, config)
     if retina.ndim != 3:
         raise ValueError(f"the motor stage takes [H, W] or [H, W, lanes] retinas, got {retina.shape}")
-    return jax.vmap(each, in_axes=(2, 1, None), out_axes=1)(retina, commands, config)
+    ramps = jax.vmap(edge_ramps, in_axes=2)(retina)
+    return jax.vmap(each, in_axes=(0, 1, None), out_axes=1)(ramps, commands, config)
 
 
 def command_from_openings(retina, c, o_left, o_right, membership, strength, config):
@@ -164,7 +165,10 @@ def command_from_openings(retina, c, o_left, o_right, membership, strength, conf
     sh_b, held_b = read(shift), read(held)
     cos_b, sin_b = jnp.asarray(cos)[kb], jnp.asarray(sin)[kb]
     best = finish(top, cos_b, sin_b, (jb + 0.5) - sin_b * sh_b, (ib + 0.5) + cos_b * sh_b, held_b)
-    ok = _clear(retina, jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), averaged, best), config)
+    cands = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), averaged, best)
+    x, y, width, ok = _fitted(retina, cands, config)
+    fitted = cands._replace(x=x, y=y, width=width)
     ok_avg, ok_best = averaged.valid & ok[0], best.valid & ok[1]
-    out = jax.tree_util.tree_map(lambda a, b: jnp.where(ok_avg, a, jnp.where(ok_best, b, a)), averaged, best)
+    pick = lambda v: jnp.where(ok_avg, v[0], jnp.where(ok_best, v[1], v[0]))
+    out = jax.tree_util.tree_map(pick, fitted)
     return out._replace(valid=ok_avg | ok_best)

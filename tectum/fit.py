@@ -1,0 +1,193 @@
+"""Fit: the hand of a motor command fitted to the object by negative information, at sub-square precision.
+
+Paper (the passage on negative information near its end): "The scheme must be further enlarged to
+incorporate 'negative' sorts of information ... Also, negative information could be used to allow
+picking up an object with the fingertips when it is shaped so that a full hand grip is impossible."
+
+The motor stage's weighted averages say where the object is and at what angle to take it; this stage
+says how far in the palm may go and how wide the fingers may open. It reads the retina in the frame of
+the commanded hand (an efference copy of the command, read by fields of the hand's own shape, as the
+detectors read the retina) and runs a small winner-take-all over the hand poses of a neighbourhood
+of the command:
+
+  stand-off   the palm moved along the approach by ``ds`` in ``STAND_OFFS``: forward when the
+              average stands it back off a short part, backward when the fingertips would land on the
+              body beyond a knob (a fingertip grasp: the palm stands off the object);
+  centring    the slot moved sideways by ``dt`` in ``SIDE_SHIFTS``;
+  opening     the gap ``w`` in ``OPENINGS`` (up to the maximum opening).
+
+Each pose is sound when its fingers and palm lie on (nearly) empty retina and its slot holds object
+reaching into its inner half (``tectum.hand``'s thresholds). Among the sound poses the winner has the
+largest
+
+  score = inner + slot - MARGIN_COST (darkness within ``MARGIN`` inside the fingers and the palm)
+          + OPEN_GAIN w - MOVE_COST (|ds| + |dt|),
+
+so the hand takes as much of the object as deep as it can (a full-hand grasp wherever one exists: the
+inner half fills only when the palm is near the object, a fingertip grasp holds little there: this is
+the bias toward full-hand grasps), keeps its fingers clear of the object's edges, opens as far as the
+neighbourhood allows, and moves no further from the averaged command than it must. No sound pose: the
+command is not valid (the object is declined).
+
+Sub-square precision. A boundary square's darkness proportion says how much of it the object covers;
+its neighbours say on which side. Each square is read as a half-plane edge: its normal is the
+darkness gradient of the 3 x 3 neighbourhood (Sobel), its offset the one that covers exactly the
+square's proportion (closed form below). The hand's parts are integrated over that sub-square picture
+at ``1 / SAMPLES`` spacing, so a finger that clears the object's edge inside a partly covered square is
+not charged with the square's darkness, and a tight fit (an object a few tenths under the maximum
+opening) is judged at the precision of the edge, not of the square. Squares that are full, empty or
+have no gradient (an isolated partial square) keep their plain darkness. What lies beyond the retina
+is unknown, and counts as dark: a hand that reaches off the retina is not sound (CONVENTIONS.md).
+
+Offset of a half-plane edge: for a unit square and unit normal ``n``, ``a = max(|n_x|, |n_y|)``,
+``b = min``, the area beyond ``n . u > tau`` (``u`` from the square's centre) is
+``(a + b - 2 tau)^2 / (8 a b)`` near the corner (``p <= b / 2a``) and ``1/2 - tau / a`` in between, so
+``tau(p) = (a + b) / 2 - sqrt(2 a b p)`` or ``a (1/2 - p)`` for ``p <= 1/2``, and ``-tau(1 - p)`` above.
+
+Everything is a fixed set of shifted sums of one sampled frame image (a summed-area table): the pose
+grid is static, ``|STAND_OFFS| |SIDE_SHIFTS| |OPENINGS|`` poses, each a few table look-ups.
+"""
+from __future__ import annotations
+
+import functools
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from tectum.hand import FINGER_TOL, INNER_MIN, PALM_TOL, SLOT_MIN
+
+__all__ = ["edge_ramps", "fit", "pose_grid", "STAND_OFFS", "SIDE_SHIFTS", "OPENINGS", "SAMPLES"]
+
+SAMPLES = 8  # frame-image samples per unit length (the edge model is resolved to 1/8 square)
+STAND_OFFS = tuple(0.25 * k for k in range(-4, 11))  # palm moved along the approach: -1 .. +2.5
+SIDE_SHIFTS = (-0.5, -0.25, 0.0, 0.25, 0.5)  # slot moved along the left normal
+OPENINGS_FRACTION = (0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 0.95, 1.0)  # of the maximum opening
+MARGIN = 0.25  # strip inside each finger's face and the palm whose darkness costs MARGIN_COST
+MARGIN_COST = 4.0
+OPEN_GAIN = 0.25  # per unit of opening: open as far as the neighbourhood allows
+MOVE_COST = 0.25  # per unit moved from the command
+_GRAD_EPS = 1e-6
+
+
+def _on_grid(v: float) -> float:
+    """``v`` rounded down to the frame image's sample grid (``1 / SAMPLES``)."""
+    return math.floor(v * SAMPLES + 1e-9) / SAMPLES
+
+
+def pose_grid(max_opening: float):
+    """The static poses ``(stand_offs, side_shifts, openings)``, tuples on the sample grid."""
+    openings = tuple(sorted({_on_grid(f * max_opening / 2) * 2 for f in OPENINGS_FRACTION}))
+    return STAND_OFFS, SIDE_SHIFTS, openings
+
+
+def _tau(p, a, b):
+    """Offset of the half-plane edge covering ``p <= 1/2`` of the unit square (module docstring)."""
+    corner = (a + b) / 2 - jnp.sqrt(jnp.maximum(2 * a * b * p, 0.0))
+    middle = a * (0.5 - p)
+    return jnp.where(2 * a * p <= b, corner, middle)
+
+
+def edge_ramps(retina: jnp.ndarray) -> jnp.ndarray:
+    """The sub-square picture of a retina ``[H, W]`` as linear ramps ``[H, W, 3]``: inside square
+    ``(i, j)`` the darkness at ``u`` (from the square's centre, ``(x, y)``) is
+    ``clip(A u_x + B u_y + C, 0, 1)`` with ``(A, B, C) = ramps[i, j]`` (ramp width ``1 / SAMPLES``)."""
+    r = jnp.pad(retina, 1)
+    h, w = retina.shape
+    at = lambda di, dj: r[1 + di:1 + di + h, 1 + dj:1 + dj + w]
+    gx = (at(-1, 1) + 2 * at(0, 1) + at(1, 1)) - (at(-1, -1) + 2 * at(0, -1) + at(1, -1))
+    gy = (at(1, -1) + 2 * at(1, 0) + at(1, 1)) - (at(-1, -1) + 2 * at(-1, 0) + at(-1, 1))
+    norm = jnp.hypot(gx, gy)
+    edge = (norm > _GRAD_EPS) & (retina > 0) & (retina < 1)
+    nx, ny = gx / jnp.where(edge, norm, 1.0), gy / jnp.where(edge, norm, 1.0)
+    a, b = jnp.maximum(jnp.abs(nx), jnp.abs(ny)), jnp.minimum(jnp.abs(nx), jnp.abs(ny))
+    low = retina <= 0.5
+    tau = jnp.where(low, _tau(retina, a, b), -_tau(1.0 - retina, a, b))
+    k = float(SAMPLES)
+    return jnp.stack([jnp.where(edge, k * nx, 0.0), jnp.where(edge, k * ny, 0.0),
+                      jnp.where(edge, 0.5 - k * tau, retina)], -1)
+
+
+@functools.lru_cache(maxsize=None)
+def _frame(max_opening: float, finger_length: float, finger_width: float):
+    """Sample grid of the frame image and the table offsets of every pose's parts."""
+    ds, dt, ws = pose_grid(max_opening)
+    l, fw, h = finger_length, finger_width, 1.0 / SAMPLES
+    s0 = min(ds) - fw
+    s1 = max(ds) + l
+    t1 = max(dt) + max_opening / 2 + fw
+    ns, nt = int(round((s1 - s0) * SAMPLES)), int(round(2 * t1 * SAMPLES))
+    s = s0 + (np.arange(ns) + 0.5) * h
+    t = -t1 + (np.arange(nt) + 0.5) * h
+    row = lambda v: int(round((v - s0) * SAMPLES))
+    col = lambda v: int(round((v + t1) * SAMPLES))
+    return s, t, row, col
+
+
+def _frame_image(ramps, x, y, theta, s, t):
+    """Darkness ``[Ns, Nt]`` at the sample points ``(x, y) + s u + t n`` of the hand frame; 1 off the
+    retina."""
+    h, w = ramps.shape[:2]
+    c, sn = jnp.cos(theta), jnp.sin(theta)
+    ss, tt = jnp.asarray(s, jnp.float32)[:, None], jnp.asarray(t, jnp.float32)[None, :]
+    px = x + ss * c - tt * sn
+    py = y + ss * sn + tt * c
+    j, i = jnp.floor(px), jnp.floor(py)
+    inside = (i >= 0) & (i < h) & (j >= 0) & (j < w)
+    ii, jj = jnp.clip(i, 0, h - 1).astype(jnp.int32), jnp.clip(j, 0, w - 1).astype(jnp.int32)
+    abc = ramps[ii, jj]
+    val = jnp.clip(abc[..., 0] * (px - j - 0.5) + abc[..., 1] * (py - i - 0.5) + abc[..., 2], 0.0, 1.0)
+    return jnp.where(inside, val, 1.0)
+
+
+def fit(ramps: jnp.ndarray, command, config):
+    """The best sound pose of the neighbourhood of ``command`` (module docstring).
+
+    Args:
+      ramps: ``edge_ramps(retina)``, ``[H, W, 3]``.
+      command: ``x, y, theta`` scalars (a ``GraspCommand``; its width is not read).
+      config: ``ReflexConfig`` (the hand).
+    Returns:
+      ``(x, y, width, ok)`` scalars: the fitted palm centre and opening, and whether any pose of the
+      neighbourhood is sound (the angle is the command's).
+    """
+    l, fw, w_max = config.finger_length, config.finger_width, config.max_opening
+    ds, dt, ws = pose_grid(w_max)
+    s, t, row, col = _frame(float(w_max), float(l), float(fw))
+    img = _frame_image(ramps, command.x, command.y, command.theta, s, t)
+    area = (1.0 / SAMPLES) ** 2
+    sat = jnp.pad(jnp.cumsum(jnp.cumsum(img, 0), 1), ((1, 0), (1, 0))) * area
+    step = SAMPLES // 4  # STAND_OFFS and SIDE_SHIFTS are 1/4 apart
+    n_s, n_t = len(ds), len(dt)
+
+    def corner(r, c):  # table at (r + step i, c + step k) for every (stand-off i, side shift k)
+        return jax.lax.slice(sat, (r, c), (r + step * (n_s - 1) + 1, c + step * (n_t - 1) + 1), (step, step))
+
+    def rect(s_a, s_b, t_a, t_b):  # dark area of [ds + s_a, ds + s_b) x [dt + t_a, dt + t_b), [n_s, n_t]
+        r0, r1 = row(ds[0] + s_a), row(ds[0] + s_b)
+        c0, c1 = col(dt[0] + t_a), col(dt[0] + t_b)
+        return corner(r1, c1) - corner(r0, c1) - corner(r1, c0) + corner(r0, c0)
+
+    m = MARGIN
+    gain_open, gain_move = OPEN_GAIN, MOVE_COST
+    move = jnp.abs(jnp.asarray(ds, jnp.float32))[:, None] + jnp.abs(jnp.asarray(dt, jnp.float32))[None, :]
+    scores = []
+    for w in ws:
+        hw = w / 2
+        slot, inner = rect(0.0, l, -hw, hw), rect(0.0, l / 2, -hw, hw)
+        left, right = rect(0.0, l, hw, hw + fw), rect(0.0, l, -hw - fw, -hw)
+        palm = rect(-fw, 0.0, -hw - fw, hw + fw)
+        margin = rect(0.0, l, hw - m, hw) + rect(0.0, l, -hw, -hw + m) + rect(0.0, m, -hw + m, hw - m)
+        ok = ((left <= FINGER_TOL) & (right <= FINGER_TOL) & (palm <= PALM_TOL) & (slot >= SLOT_MIN)
+              & (inner >= INNER_MIN))
+        score = inner + slot - MARGIN_COST * margin + gain_open * w - gain_move * move
+        scores.append(jnp.where(ok, score, -jnp.inf))
+    scores = jnp.stack(scores)  # [n_w, n_s, n_t]
+    best = jnp.argmax(scores.reshape(-1))
+    wi, si, ti = best // (n_s * n_t), (best // n_t) % n_s, best % n_t
+    d_s, d_t = jnp.asarray(ds, jnp.float32)[si], jnp.asarray(dt, jnp.float32)[ti]
+    c, sn = jnp.cos(command.theta), jnp.sin(command.theta)
+    x = command.x + d_s * c - d_t * sn
+    y = command.y + d_s * sn + d_t * c
+    return x, y, jnp.asarray(ws, jnp.float32)[wi], jnp.isfinite(scores.reshape(-1)[best])
