@@ -17,11 +17,13 @@ of the command:
   opening     the gap ``w`` in ``OPENINGS`` (up to the maximum opening).
 
 Each pose is sound when its fingers and palm lie on (nearly) empty retina and its slot holds object
-reaching into its inner half (``tectum.hand``'s thresholds). Among the sound poses the winner has the
+reaching into its inner half, by CONVENTIONS.md's reading as fractions of each part's area (fingers
+and palm at most 6% covered, slot at least 20%, inner half at least 4%): the fit is judged as the
+project judges a grasp on the true shape, so a wide opening on a small object is not sound. Among the sound poses the winner has the
 largest
 
   score = inner + slot - MARGIN_COST (darkness within ``MARGIN`` inside the fingers and the palm)
-          + OPEN_GAIN w - MOVE_COST (|ds| + |dt|),
+          - BRUSH_COST (darkness under the fingers and the palm) + OPEN_GAIN w - MOVE_COST (|ds| + |dt|),
 
 so the hand takes as much of the object as deep as it can (a full-hand grasp wherever one exists: the
 inner half fills only when the palm is near the object, a fingertip grasp holds little there: this is
@@ -56,7 +58,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from tectum.hand import FINGER_TOL, INNER_MIN, PALM_TOL, SLOT_MIN
 
 __all__ = ["edge_ramps", "fit", "pose_grid", "STAND_OFFS", "SIDE_SHIFTS", "OPENINGS", "SAMPLES"]
 
@@ -64,8 +65,14 @@ SAMPLES = 8  # frame-image samples per unit length (the edge model is resolved t
 STAND_OFFS = tuple(0.25 * k for k in range(-4, 11))  # palm moved along the approach: -1 .. +2.5
 SIDE_SHIFTS = (-0.5, -0.25, 0.0, 0.25, 0.5)  # slot moved along the left normal
 OPENINGS_FRACTION = (0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 0.95, 1.0)  # of the maximum opening
+# CONVENTIONS.md's reading of a sound grasp, as fractions of each part's area.
+FINGER_FRAC = 0.06  # a finger covers at most this much of its area with object
+PALM_FRAC = 0.06  # the palm likewise
+SLOT_FRAC = 0.20  # the slot holds object on at least this much of its area
+INNER_FRAC = 0.04  # the slot's inner half on at least this much of its area
 MARGIN = 0.25  # strip inside each finger's face and the palm whose darkness costs MARGIN_COST
 MARGIN_COST = 4.0
+BRUSH_COST = 20.0  # per square of darkness under a finger or the palm (a sound pose allows a little)
 OPEN_GAIN = 0.25  # per unit of opening: open as far as the neighbourhood allows
 MOVE_COST = 0.25  # per unit moved from the command
 _GRAD_EPS = 1e-6
@@ -179,9 +186,11 @@ def fit(ramps: jnp.ndarray, command, config):
         left, right = rect(0.0, l, hw, hw + fw), rect(0.0, l, -hw - fw, -hw)
         palm = rect(-fw, 0.0, -hw - fw, hw + fw)
         margin = rect(0.0, l, hw - m, hw) + rect(0.0, l, -hw, -hw + m) + rect(0.0, m, -hw + m, hw - m)
-        ok = ((left <= FINGER_TOL) & (right <= FINGER_TOL) & (palm <= PALM_TOL) & (slot >= SLOT_MIN)
-              & (inner >= INNER_MIN))
-        score = inner + slot - MARGIN_COST * margin + gain_open * w - gain_move * move
+        ok = ((left <= FINGER_FRAC * l * fw) & (right <= FINGER_FRAC * l * fw)
+              & (palm <= PALM_FRAC * fw * (w + 2 * fw)) & (slot >= SLOT_FRAC * l * w)
+              & (inner >= INNER_FRAC * l / 2 * w))
+        score = (inner + slot - MARGIN_COST * margin - BRUSH_COST * (left + right + palm)
+                 + gain_open * w - gain_move * move)
         scores.append(jnp.where(ok, score, -jnp.inf))
     scores = jnp.stack(scores)  # [n_w, n_s, n_t]
     best = jnp.argmax(scores.reshape(-1))

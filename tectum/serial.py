@@ -23,9 +23,10 @@ structured arrays (``CELL``; d and e cells also carry their finger opening). The
   select  The awkwardness bias per c cell; each c cell adds its biased firing to the regions that
         hold it, which lists the non-empty regions. The softmax runs over all ``K H W`` regions: the
         empty ones each contribute ``exp(-P_max / scale)`` and are counted, not enumerated.
-  motor  Firing-weighted means over the c list with its membership, the footprint veto (a numpy
-        transcription of ``tectum.hand.footprint``'s quadrature), and the fallback to the region's
-        most excited cell.
+  motor  Firing-weighted means over the c list with its membership, then the fit of the hand by
+        negative information (a numpy transcription of ``tectum.fit``: the sub-square picture of the
+        partly dark squares only, the frame image at the command, the pose winner-take-all), the
+        averaged command first and the region's most excited cell if the average has no sound pose.
 
 Dense maps. Nothing here has the shape of the retina except the retina itself: the only whole-retina
 operations are the finiteness check and listing the dark squares (a boolean ``[H, W]`` and the index
@@ -43,12 +44,13 @@ from typing import NamedTuple
 
 import numpy as np
 
+from tectum import fit as _fit
 from tectum.config import ReflexConfig
 from tectum.detectors import kernels
 from tectum.hand import FINGER_TOL, INNER_MIN, PALM_TOL, SLOT_MIN
 from tectum.motor import GraspCommand
 
-__all__ = ["CELL", "FINGER_CELL", "REGION", "SerialSheets", "reflex", "sheets", "footprint", "sound"]
+__all__ = ["CELL", "FINGER_CELL", "REGION", "SerialSheets", "reflex", "sheets", "footprint", "sound", "edge_ramps", "fit"]
 
 CELL = np.dtype([("i", np.int64), ("j", np.int64), ("k", np.int64), ("excitation", np.float64)])
 FINGER_CELL = np.dtype(CELL.descr + [("opening", np.int64)])
@@ -288,10 +290,86 @@ def _motor(retina, c, d, e, membership, strength, config, shape):
     best = int(np.argmax(region))  # first maximum in (k, i, j) order, as argmax of the dense map
     best_w[best] = region[best]
     fallback = _command(c, held, gx, gy, best_w, strength, config)
-    ok_avg = averaged.valid and sound(retina, averaged, config)
-    ok_best = fallback.valid and sound(retina, fallback, config)
-    out = averaged if ok_avg or not ok_best else fallback
-    return out._replace(valid=bool(ok_avg or ok_best))
+    ramps = edge_ramps(retina)
+    fits = [fit(ramps, cand, config) if cand.valid else None for cand in (averaged, fallback)]
+    for cand, f in zip((averaged, fallback), fits):
+        if f is not None and f[3]:
+            return cand._replace(x=f[0], y=f[1], width=f[2], valid=True)
+    return averaged._replace(valid=False)
+
+
+def edge_ramps(retina) -> np.ndarray:
+    """``tectum.fit.edge_ramps`` in numpy: the sub-square picture of ``retina [H, W]``, ``[H, W, 3]``.
+    Only the 3 x 3 neighbourhoods of the partly dark squares are read."""
+    h, w = retina.shape
+    out = np.zeros((h, w, 3))
+    out[..., 2] = retina
+    part = np.argwhere((retina > 0) & (retina < 1))
+    if len(part) == 0:
+        return out
+    i, j = part[:, 0], part[:, 1]
+    at = lambda di, dj: _gather(retina, i + di, j + dj)
+    gx = (at(-1, 1) + 2 * at(0, 1) + at(1, 1)) - (at(-1, -1) + 2 * at(0, -1) + at(1, -1))
+    gy = (at(1, -1) + 2 * at(1, 0) + at(1, 1)) - (at(-1, -1) + 2 * at(-1, 0) + at(-1, 1))
+    norm = np.hypot(gx, gy)
+    edge = norm > _fit._GRAD_EPS
+    i, j, gx, gy, norm = i[edge], j[edge], gx[edge], gy[edge], norm[edge]
+    nx, ny, v = gx / norm, gy / norm, retina[i, j]
+    a, b = np.maximum(np.abs(nx), np.abs(ny)), np.minimum(np.abs(nx), np.abs(ny))
+
+    def tau(p):
+        corner = (a + b) / 2 - np.sqrt(np.maximum(2 * a * b * p, 0.0))
+        return np.where(2 * a * p <= b, corner, a * (0.5 - p))
+
+    t = np.where(v <= 0.5, tau(v), -tau(1.0 - v))
+    k = float(_fit.SAMPLES)
+    out[i, j] = np.stack([k * nx, k * ny, 0.5 - k * t], -1)
+    return out
+
+
+def fit(ramps, command, config):
+    """``tectum.fit.fit`` in numpy, for one command: ``(x, y, width, ok)`` (Python floats, a bool)."""
+    l, fw, w_max = config.finger_length, config.finger_width, config.max_opening
+    ds, dt, ws = _fit.pose_grid(w_max)
+    s, t, row, col = _fit._frame(float(w_max), float(l), float(fw))
+    h, w = ramps.shape[:2]
+    c, sn = math.cos(command.theta), math.sin(command.theta)
+    px = command.x + s[:, None] * c - t[None, :] * sn
+    py = command.y + s[:, None] * sn + t[None, :] * c
+    j, i = np.floor(px), np.floor(py)
+    inside = (i >= 0) & (i < h) & (j >= 0) & (j < w)
+    abc = ramps[np.clip(i, 0, h - 1).astype(np.int64), np.clip(j, 0, w - 1).astype(np.int64)]
+    img = np.clip(abc[..., 0] * (px - j - 0.5) + abc[..., 1] * (py - i - 0.5) + abc[..., 2], 0.0, 1.0)
+    img = np.where(inside, img, 1.0)
+    sat = np.pad(np.cumsum(np.cumsum(img, 0), 1), ((1, 0), (1, 0))) * (1.0 / _fit.SAMPLES) ** 2
+    step = _fit.SAMPLES // 4
+    di, dk = step * np.arange(len(ds))[:, None], step * np.arange(len(dt))[None, :]
+
+    def rect(s_a, s_b, t_a, t_b):
+        r0, r1 = row(ds[0] + s_a) + di, row(ds[0] + s_b) + di
+        c0, c1 = col(dt[0] + t_a) + dk, col(dt[0] + t_b) + dk
+        return sat[r1, c1] - sat[r0, c1] - sat[r1, c0] + sat[r0, c0]
+
+    m = _fit.MARGIN
+    move = np.abs(np.asarray(ds))[:, None] + np.abs(np.asarray(dt))[None, :]
+    scores = []
+    for wd in ws:
+        hw = wd / 2
+        slot, inner = rect(0.0, l, -hw, hw), rect(0.0, l / 2, -hw, hw)
+        left, right = rect(0.0, l, hw, hw + fw), rect(0.0, l, -hw - fw, -hw)
+        palm = rect(-fw, 0.0, -hw - fw, hw + fw)
+        margin = rect(0.0, l, hw - m, hw) + rect(0.0, l, -hw, -hw + m) + rect(0.0, m, -hw + m, hw - m)
+        ok = ((left <= _fit.FINGER_FRAC * l * fw) & (right <= _fit.FINGER_FRAC * l * fw)
+              & (palm <= _fit.PALM_FRAC * fw * (wd + 2 * fw)) & (slot >= _fit.SLOT_FRAC * l * wd)
+              & (inner >= _fit.INNER_FRAC * l / 2 * wd))
+        score = (inner + slot - _fit.MARGIN_COST * margin - _fit.BRUSH_COST * (left + right + palm)
+                 + _fit.OPEN_GAIN * wd - _fit.MOVE_COST * move)
+        scores.append(np.where(ok, score, -np.inf))
+    scores = np.stack(scores)
+    wi, si, ti = np.unravel_index(int(np.argmax(scores)), scores.shape)  # first maximum, as jnp.argmax
+    x = command.x + ds[si] * c - dt[ti] * sn
+    y = command.y + ds[si] * sn + dt[ti] * c
+    return float(x), float(y), float(ws[wi]), bool(np.isfinite(scores[wi, si, ti]))
 
 
 class Footprint(NamedTuple):
