@@ -291,22 +291,22 @@ def _motor(retina, c, d, e, membership, strength, config, shape):
     best_w[best] = region[best]
     fallback = _command(c, held, gx, gy, best_w, strength, config)
     ramps = edge_ramps(retina)
-    fits = [fit(ramps, cand, config) if cand.valid else None for cand in (averaged, fallback)]
+    fits = [fit(retina, ramps, cand, config) if cand.valid else None for cand in (averaged, fallback)]
     for cand, f in zip((averaged, fallback), fits):
         if f is not None and f[3]:
             return cand._replace(x=f[0], y=f[1], width=f[2], valid=True)
     return averaged._replace(valid=False)
 
 
-def edge_ramps(retina) -> np.ndarray:
-    """``tectum.fit.edge_ramps`` in numpy: the sub-square picture of ``retina [H, W]``, ``[H, W, 3]``.
-    Only the 3 x 3 neighbourhoods of the partly dark squares are read."""
+def edge_ramps(retina):
+    """``tectum.fit.edge_ramps`` in numpy, as a list: ``(keys, abc)``, the sorted flat indices
+    ``i W + j`` of the partly dark squares that have a darkness gradient and their ramps ``[n, 3]``;
+    every other square keeps its plain darkness. Only their 3 x 3 neighbourhoods are read."""
     h, w = retina.shape
-    out = np.zeros((h, w, 3))
-    out[..., 2] = retina
-    part = np.argwhere((retina > 0) & (retina < 1))
+    part = np.argwhere(retina > 0)  # the dark list, as the detectors make it ...
+    part = part[retina[part[:, 0], part[:, 1]] < 1]  # ... less its full squares
     if len(part) == 0:
-        return out
+        return np.zeros(0, np.int64), np.zeros((0, 3))
     i, j = part[:, 0], part[:, 1]
     at = lambda di, dj: _gather(retina, i + di, j + dj)
     gx = (at(-1, 1) + 2 * at(0, 1) + at(1, 1)) - (at(-1, -1) + 2 * at(0, -1) + at(1, -1))
@@ -323,23 +323,30 @@ def edge_ramps(retina) -> np.ndarray:
 
     t = np.where(v <= 0.5, tau(v), -tau(1.0 - v))
     k = float(_fit.SAMPLES)
-    out[i, j] = np.stack([k * nx, k * ny, 0.5 - k * t], -1)
-    return out
+    return i * w + j, np.stack([k * nx, k * ny, 0.5 - k * t], -1)
 
 
-def fit(ramps, command, config):
-    """``tectum.fit.fit`` in numpy, for one command: ``(x, y, width, ok)`` (Python floats, a bool)."""
+def fit(retina, ramps, command, config):
+    """``tectum.fit.fit`` in numpy, for one command on ``retina [H, W]`` with its ``edge_ramps``:
+    ``(x, y, width, ok)`` (Python floats, a bool)."""
     l, fw, w_max = config.finger_length, config.finger_width, config.max_opening
     ds, dt, ws = _fit.pose_grid(w_max)
     s, t, row, col = _fit._frame(float(w_max), float(l), float(fw))
-    h, w = ramps.shape[:2]
+    h, w = retina.shape
+    keys, abc = ramps
     c, sn = math.cos(command.theta), math.sin(command.theta)
     px = command.x + s[:, None] * c - t[None, :] * sn
     py = command.y + s[:, None] * sn + t[None, :] * c
     j, i = np.floor(px), np.floor(py)
     inside = (i >= 0) & (i < h) & (j >= 0) & (j < w)
-    abc = ramps[np.clip(i, 0, h - 1).astype(np.int64), np.clip(j, 0, w - 1).astype(np.int64)]
-    img = np.clip(abc[..., 0] * (px - j - 0.5) + abc[..., 1] * (py - i - 0.5) + abc[..., 2], 0.0, 1.0)
+    ii, jj = np.clip(i, 0, h - 1).astype(np.int64), np.clip(j, 0, w - 1).astype(np.int64)
+    img = retina[ii, jj].astype(np.float64)
+    if len(keys):
+        pos = np.minimum(np.searchsorted(keys, ii * w + jj), len(keys) - 1)
+        hit = keys[pos] == ii * w + jj
+        r = abc[pos]
+        ramp = np.clip(r[..., 0] * (px - j - 0.5) + r[..., 1] * (py - i - 0.5) + r[..., 2], 0.0, 1.0)
+        img = np.where(hit, ramp, img)
     img = np.where(inside, img, 1.0)
     sat = np.pad(np.cumsum(np.cumsum(img, 0), 1), ((1, 0), (1, 0))) * (1.0 / _fit.SAMPLES) ** 2
     step = _fit.SAMPLES // 4
