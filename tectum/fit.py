@@ -59,7 +59,7 @@ import jax.numpy as jnp
 import numpy as np
 
 
-__all__ = ["edge_ramps", "fit", "pose_grid", "STAND_OFFS", "SIDE_SHIFTS", "OPENINGS", "SAMPLES"]
+__all__ = ["edge_ramps", "fit", "fitted", "choose", "pose_grid", "STAND_OFFS", "SIDE_SHIFTS", "OPENINGS", "SAMPLES"]
 
 SAMPLES = 8  # frame-image samples per unit length (the edge model is resolved to 1/8 square)
 STAND_OFFS = tuple(0.25 * k for k in range(-4, 11))  # palm moved along the approach: -1 .. +2.5
@@ -96,7 +96,7 @@ def _tau(p, a, b):
     return jnp.where(2 * a * p <= b, corner, middle)
 
 
-def edge_ramps(retina: jnp.ndarray) -> jnp.ndarray:
+def edge_ramps(retina: jax.Array) -> jax.Array:
     """The sub-square picture of a retina ``[H, W]`` as linear ramps ``[H, W, 3]``: inside square
     ``(i, j)`` the darkness at ``u`` (from the square's centre, ``(x, y)``) is
     ``clip(A u_x + B u_y + C, 0, 1)`` with ``(A, B, C) = ramps[i, j]`` (ramp width ``1 / SAMPLES``)."""
@@ -132,9 +132,9 @@ def _frame(max_opening: float, finger_length: float, finger_width: float):
     return s, t, row, col
 
 
-def _frame_image(ramps, x, y, theta, s, t):
+def _frame_image(ramps, seen, x, y, theta, s, t):
     """Darkness ``[Ns, Nt]`` at the sample points ``(x, y) + s u + t n`` of the hand frame; 1 off the
-    retina."""
+    retina or on a square not ``seen``."""
     h, w = ramps.shape[:2]
     c, sn = jnp.cos(theta), jnp.sin(theta)
     ss, tt = jnp.asarray(s, jnp.float32)[:, None], jnp.asarray(t, jnp.float32)[None, :]
@@ -148,13 +148,14 @@ def _frame_image(ramps, x, y, theta, s, t):
     return jnp.where(inside, val, 1.0)
 
 
-def fit(ramps: jnp.ndarray, command, config):
+def fit(ramps: jax.Array, command, config, seen=None):
     """The best sound pose of the neighbourhood of ``command`` (module docstring).
 
     Args:
       ramps: ``edge_ramps(retina)``, ``[H, W, 3]``.
       command: ``x, y, theta`` scalars (a ``GraspCommand``; its width is not read).
       config: ``ReflexConfig`` (the hand).
+      seen: ``[H, W]`` bool, the squares the retina saw (default: all); unseen squares count as dark.
     Returns:
       ``(x, y, width, ok)`` scalars: the fitted palm centre and opening, and whether any pose of the
       neighbourhood is sound (the angle is the command's).
@@ -162,7 +163,7 @@ def fit(ramps: jnp.ndarray, command, config):
     l, fw, w_max = config.finger_length, config.finger_width, config.max_opening
     ds, dt, ws = pose_grid(w_max)
     s, t, row, col = _frame(float(w_max), float(l), float(fw))
-    img = _frame_image(ramps, command.x, command.y, command.theta, s, t)
+    img = _frame_image(ramps, seen, command.x, command.y, command.theta, s, t)
     area = (1.0 / SAMPLES) ** 2
     sat = jnp.pad(jnp.cumsum(jnp.cumsum(img, 0), 1), ((1, 0), (1, 0))) * area
     step = SAMPLES // 4  # STAND_OFFS and SIDE_SHIFTS are 1/4 apart
@@ -200,3 +201,28 @@ def fit(ramps: jnp.ndarray, command, config):
     x = command.x + d_s * c - d_t * sn
     y = command.y + d_s * sn + d_t * c
     return x, y, jnp.asarray(ws, jnp.float32)[wi], jnp.isfinite(scores.reshape(-1)[best])
+
+
+def fitted(retina: jax.Array, commands, config, seen=None):
+    """``fit`` of every candidate command: leaves ``[n, *lanes]`` on ``retina [H, W, *lanes]`` (at most
+    one lane axis); returns ``(x, y, width, ok)``, each ``[n, *lanes]`` (edge ramps once per retina)."""
+    each = jax.vmap(fit, in_axes=(None, 0, None, None))
+    if retina.ndim == 2:
+        return each(edge_ramps(retina), commands, config, seen)
+    if retina.ndim != 3:
+        raise ValueError(f"the motor stage takes [H, W] or [H, W, lanes] retinas, got {retina.shape}")
+    ramps = jax.vmap(edge_ramps, in_axes=2)(retina)
+    if seen is None:
+        return jax.vmap(each, in_axes=(0, 1, None, None), out_axes=1)(ramps, commands, config, None)
+    return jax.vmap(each, in_axes=(0, 1, None, 2), out_axes=1)(ramps, commands, config, seen)
+
+
+def choose(averaged, best, retina, config, seen=None):
+    """The averaged command fitted if it has a sound pose, else the region's most excited cell's
+    fitted, else not valid. ``averaged``, ``best``: ``GraspCommand`` with leaves ``[*lanes]``."""
+    cands = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), averaged, best)
+    x, y, width, ok = fitted(retina, cands, config, seen)
+    cands = cands._replace(x=x, y=y, width=width)
+    ok_avg, ok_best = averaged.valid & ok[0], best.valid & ok[1]
+    out = jax.tree_util.tree_map(lambda v: jnp.where(ok_avg, v[0], jnp.where(ok_best, v[1], v[0])), cands)
+    return out._replace(valid=ok_avg | ok_best)
