@@ -12,7 +12,7 @@ import jax.numpy as jnp
 
 from tectum._numerics import EPS, openings, safe_div
 from tectum.config import ReflexConfig
-from tectum.hand import clear
+from tectum.fit import choose
 
 __all__ = ["GraspCommand", "motor_command"]
 
@@ -59,16 +59,16 @@ def motor_command(retina: jax.Array, c: jax.Array, d: jax.Array, e: jax.Array, m
         mean angle. Averaging palms instead would pull the hand onto a small object that is
         approached from several angles (the paper's warning); averaging what the hand holds does not.
 
-      * negative information: the hand at the averaged command is checked against the retina
-        through its own footprint (an efference copy read by the same kind of fields as the
-        detectors, ``tectum.hand.footprint``). If a finger or the palm would land on darkness, or
-        the slot would hold nothing, the response is suppressed and the region's most excited
-        cell answers alone; if its hand lands on darkness too, the command is not ``valid``.
-        This is the paper's remedy ("excitation caused by objects not in the chosen region could
-        be used to prevent those motor responses which would bump into other objects"; small
-        objects "picked up from any orientation"). What the retina did not see is unknown, not empty
-        (CONVENTIONS.md): a finger or the palm outside the retina or on a square not ``seen`` fails
-        the check too (``tectum.hand.UNSEEN_TOL``).
+      * negative information: the hand at the averaged command is fitted to the retina through
+        its own footprint (an efference copy read by fields of the hand's shape, ``tectum.fit``): a
+        small winner-take-all over stand-offs of the palm (a fingertip grasp of a short part, the
+        paper's "picking up an object with the fingertips when it is shaped so that a full hand grip
+        is impossible"), sideways shifts and openings, judged at sub-square precision. If no pose
+        near the average is sound, the region's most excited cell answers alone, fitted alike; if
+        its hand has no sound pose either, the command is not ``valid``. This is also the paper's
+        remedy for small objects "picked up from any orientation" and for "motor responses which
+        would bump into other objects". What the retina did not see is unknown, not empty
+        (CONVENTIONS.md): a hand part outside the retina or on a square not ``seen`` counts as dark.
 
     Args:
       retina: ``[H, W]``, for the footprint check (one sheet: lift a batch with ``jax.vmap``).
@@ -104,7 +104,4 @@ def motor_command(retina: jax.Array, c: jax.Array, d: jax.Array, e: jax.Array, m
         return averaged
     first = jnp.argmax(region.reshape(-1))  # the region's most excited cell, first in (k, i, j) order
     best = command(jnp.where(jnp.arange(region.size) == first, region.reshape(-1), 0.0).reshape(region.shape))
-    ok_avg = averaged.valid & clear(retina, averaged, config, seen)
-    ok_best = best.valid & clear(retina, best, config, seen)
-    out = jax.tree_util.tree_map(lambda a, b: jnp.where(ok_avg | ~ok_best, a, b), averaged, best)
-    return out._replace(valid=ok_avg | ok_best)
+    return choose(averaged, best, retina, config, seen)
