@@ -56,20 +56,27 @@ def _device_peak_mb(devices):
     return max(peaks) if peaks else None
 
 
-def _batch(n, seed, cfg, workers):
-    """``n`` different scenes (the families in turn), their models and the reflex's commands."""
+def _batch(n, seed, cfg, workers, distinct=None):
+    """``n`` scenes (the families in turn), their models and the reflex's commands: all different, or
+    ``distinct`` different ones repeated in turn (trial ``i`` is scene ``i % distinct``)."""
+    d = min(n, distinct or n)
     fams = list(sim_scenes.FAMILIES)
-    per = -(-n // len(fams))
+    per = -(-d // len(fams))
     sc = [s for i, f in enumerate(fams) for s in _trials.generate(f, per, seed=seed * 100 + i)]
-    order = np.random.default_rng(seed).permutation(len(sc))[:n]
+    order = np.random.default_rng(seed).permutation(len(sc))[:d]
     sc = [sc[i] for i in order]
     cmd = jax.tree_util.tree_map(np.asarray, tectum.reflex(np.stack([s.retina for s in sc]).astype(np.float32)))
     models = _trials.build([s.polygons for s in sc], cmd.theta, cfg, workers)  # boxes cut along each grip
+    if d < n:
+        idx = np.arange(n) % d
+        sc, models = [sc[i] for i in idx], [models[i] for i in idx]
+        cmd = jax.tree_util.tree_map(lambda v: v[idx], cmd)
     return sc, models, cmd
 
 
 def _mjx_timed(models, qpos, ctrl, cfg, devices):
-    """MJX on one batch: ``(raw outputs, compile_s, run_s)``; sharded over ``devices`` if several."""
+    """MJX on one batch: ``(raw outputs, compile_s, run_s)``; sharded over ``devices`` if several. A run
+    under 10 s is timed twice and the faster kept (the first call carries one-time costs)."""
     if len(devices) == 1:
         program = st._mjx_program(cfg)
         base = st._base_model(cfg)
@@ -84,7 +91,12 @@ def _mjx_timed(models, qpos, ctrl, cfg, devices):
     compile_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     out = jax.block_until_ready(compiled(*args))
-    return tuple(np.asarray(o)[:n] for o in out), compile_s, time.perf_counter() - t0
+    run_s = time.perf_counter() - t0
+    if run_s < 10:  # a second call, without the first call's one-time costs; the faster counts
+        t0 = time.perf_counter()
+        out = jax.block_until_ready(compiled(*args))
+        run_s = min(run_s, time.perf_counter() - t0)
+    return tuple(np.asarray(o)[:n] for o in out), compile_s, run_s
 
 
 def main(argv=None):
@@ -95,6 +107,11 @@ def main(argv=None):
     p.add_argument("--device", default=None, help="cpu or gpu (default: JAX's default backend)")
     p.add_argument("--no-native", action="store_true", help="skip native MuJoCo (e.g. at GPU batch sizes)")
     p.add_argument("--native-max", type=int, default=4096, help="largest batch also run natively")
+    p.add_argument("--native-1thread-max", type=int, default=None,
+                   help="largest batch also run natively on one thread (default: --native-max)")
+    p.add_argument("--distinct", type=int, default=None,
+                   help="build at most this many different trials and repeat them to fill a larger batch "
+                        "(model building takes ~80 ms a trial a core; the engines' work is the same)")
     p.add_argument("--threads", type=int, default=os.cpu_count() or 1, help="native multithreaded rollout threads")
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="processes building scenes")
     p.add_argument("--map-batch", type=int, default=None,
@@ -122,8 +139,9 @@ def main(argv=None):
         t0 = time.perf_counter()
         if a.map_batch or devices[0].platform != "cpu":
             cfg = TrialConfig().replace(map_batch=a.map_batch or b)
-        sc, models, cmd = _batch(b, a.seed + b, cfg, a.workers)
+        sc, models, cmd = _batch(b, a.seed + b, cfg, a.workers, a.distinct)
         row["scene_seconds"] = time.perf_counter() - t0
+        row["distinct_trials"] = min(b, a.distinct or b)
         row["map_batch"] = cfg.map_batch
         c, attempted = st._commands(cmd, b, cfg)
         qpos = np.stack([st._initial_qpos(m, x, cfg) for m, x in zip(models, c)])
@@ -138,7 +156,10 @@ def main(argv=None):
                       "devices": len(devices)}
         prog.update(1, f"batch {b}: native")
         if not a.no_native and b <= a.native_max:
+            one_max = a.native_max if a.native_1thread_max is None else a.native_1thread_max
             for name, threads in (("native_1thread", 1), ("native_mt", a.threads)):
+                if threads == 1 and b > one_max:
+                    continue
                 t0 = time.perf_counter()
                 q1, ok, _, z = st._run_native(models, qpos, ctrl, cfg, threads)
                 secs = time.perf_counter() - t0
@@ -147,7 +168,8 @@ def main(argv=None):
                              "success": res.success.mean(), "peak_host_mb": _peak_rss_mb()}
                 prog.update(1)
             row["mjx_over_native_mt"] = row["mjx"]["trials_per_s"] / row["native_mt"]["trials_per_s"]
-            row["mjx_over_native_1thread"] = row["mjx"]["trials_per_s"] / row["native_1thread"]["trials_per_s"]
+            if "native_1thread" in row:
+                row["mjx_over_native_1thread"] = row["mjx"]["trials_per_s"] / row["native_1thread"]["trials_per_s"]
             row["agreement_mjx_native"] = float(np.mean(mjx_res.success == res.success))
         else:
             prog.update(2)

@@ -103,20 +103,35 @@ def _command_lanes(retina: jnp.ndarray, config: ReflexConfig) -> GraspCommand:
     return _vouched(cmd, finite, strength, config)
 
 
-LANE_CHUNK = {"cpu": 32}  # retinas per pass of the lane program, by backend (others: the whole batch)
+LANE_CHUNK = {"cpu": 32}  # retinas per pass of the lane program, by backend, at most
+LANE_CELLS = {"cpu": 32 * 50 * 50, None: 2 ** 25}  # retina cells per pass, by backend (None: the others)
+
+
+def lane_chunk(n: int, shape, backend: str) -> int:
+    """Retinas per pass of the lane program for a batch of ``n`` retinas of ``shape = (H, W)``.
+
+    On the CPU a pass holds at most ``LANE_CHUNK`` retinas and ``LANE_CELLS`` cells, so that its maps
+    stay in cache (at batch 1024 whole-batch passes ran at half the rate of passes of 32-64). Elsewhere
+    a pass takes up to ``LANE_CELLS[None]`` cells (XLA keeps about 375 bytes of live maps a retina cell:
+    2^25 cells is about 12.6 GB), split evenly over the fewest passes, so that a GPU gets the largest
+    batch its memory holds and little padding."""
+    h, w = shape
+    cells = LANE_CELLS.get(backend, LANE_CELLS[None])
+    most = max(1, min(LANE_CHUNK.get(backend, n), cells // (h * w)))
+    if backend in LANE_CHUNK or n <= most:
+        return most
+    return -(-n // -(-n // most))
 
 
 @jax.jit
 def _reflex(retina, config):
-    """Batches above ``LANE_CHUNK`` run chunk by chunk (``lax.map``, one compiled chunk program):
-    a chunk's maps stay in cache, where a whole batch's [H, W, N] maps are streamed from memory by
-    every stage (on this 2-core CPU, throughput at batch 1024 was half that at batch 32-64). A GPU
-    wants the whole batch at once, so there is no chunking off the CPU."""
-    chunk = LANE_CHUNK.get(jax.default_backend())
+    """Batches larger than one pass (``lane_chunk``) run pass by pass (``lax.map``, one compiled
+    pass program); the last pass is padded with empty retinas (not valid), dropped from the result."""
     batch = retina.shape[:-2]
     flat = retina.reshape((-1,) + retina.shape[-2:])
     n, (h, w) = flat.shape[0], flat.shape[1:]
-    if chunk is None or n <= chunk:
+    chunk = lane_chunk(n, (h, w), jax.default_backend())
+    if n <= chunk:
         out = _command_lanes(jnp.moveaxis(flat, 0, -1), config)
     else:
         m = -(-n // chunk)
