@@ -160,7 +160,7 @@ def main(argv=None) -> dict:
         "scenes": scene_source, "device_kind": dev.device_kind, "platform": dev.platform,
         "device_count": jax.device_count(), "machine": _common.machine(jax.devices()),
         "sharded_devices": len(jax.devices()) if args.devices == "all" else 1,
-        "datasheet": roofline.peak(dev.device_kind),
+        "versions": _common.machine(jax.devices())["versions"], "datasheet": roofline.peak(dev.device_kind),
         "scenes_per_s": {}, "compile_s": {}, "repeats": {}, "lane_chunk": {},
     }
     save = lambda: _common.write_json(args.json, result)

@@ -88,7 +88,8 @@ def _lift(fn, retina, config):
 
 
 def _command_lanes(retina: jnp.ndarray, config: ReflexConfig) -> GraspCommand:
-    """The reflex on ``retina [H, W, L]`` (L independent retinas on the lane axis): commands ``[L]``.
+    """The reflex on ``retina [H, W, L]`` (L independent retinas on the lane axis): commands ``[L]``;
+    or on one ``retina [H, W]``: scalar commands.
     Maps travel between stages as tuples of per-orientation ``[H, W, L]`` arrays."""
     finite = jnp.all(jnp.isfinite(retina), axis=(0, 1))
     clean = jnp.where(finite, retina, 0.0)
@@ -103,22 +104,34 @@ def _command_lanes(retina: jnp.ndarray, config: ReflexConfig) -> GraspCommand:
     return _vouched(cmd, finite, strength, config)
 
 
-LANE_CHUNK = {"cpu": 32}  # retinas per pass of the lane program, by backend, at most
-LANE_CELLS = {"cpu": 32 * 50 * 50, None: 2 ** 25}  # retina cells per pass, by backend (None: the others)
+LANE_CHUNK = {"cpu": 32}  # retinas per pass of the lane program, by backend (others: LANE_CELLS)
+LANE_CELLS = 2 ** 25  # off the CPU: retina cells per pass
+SHEET_CELLS = {"cpu": 100 * 100}  # larger retinas run one at a time with no lane axis, by backend
+
+
+def sheet_major(shape, backend: str) -> bool:
+    """Whether retinas of ``shape = (H, W)`` run one at a time with no lane axis, so that their own
+    W axis carries the vector operations (on the CPU above ``SHEET_CELLS``: a 32-lane pass of 300 x 300
+    retinas streams ~1 GB of maps through memory; one retina at a time ran 2.25x faster there, lanes
+    of one 2.9x slower; at 100 x 100 the three tie, at 50 x 50 lanes of 32 win by 1.9x)."""
+    return backend in SHEET_CELLS and shape[0] * shape[1] > SHEET_CELLS[backend]
 
 
 def lane_chunk(n: int, shape, backend: str) -> int:
     """Retinas per pass of the lane program for a batch of ``n`` retinas of ``shape = (H, W)``.
 
-    On the CPU a pass holds at most ``LANE_CHUNK`` retinas and ``LANE_CELLS`` cells, so that its maps
-    stay in cache (at batch 1024 whole-batch passes ran at half the rate of passes of 32-64). Elsewhere
-    a pass takes up to ``LANE_CELLS[None]`` cells (XLA keeps about 375 bytes of live maps a retina cell:
-    2^25 cells is about 12.6 GB), split evenly over the fewest passes, so that a GPU gets the largest
-    batch its memory holds and little padding."""
+    On the CPU a pass holds ``LANE_CHUNK`` retinas, so that its maps stay in cache (at batch 1024
+    whole-batch passes ran at half the rate of passes of 32-64), or one (``sheet_major``). Elsewhere a
+    pass takes up to ``LANE_CELLS`` cells (XLA keeps about 375 bytes of live maps a retina cell: 2^25
+    cells is about 12.6 GB), split evenly over the fewest passes, so that a GPU gets the largest batch
+    its memory holds and little padding."""
     h, w = shape
-    cells = LANE_CELLS.get(backend, LANE_CELLS[None])
-    most = max(1, min(LANE_CHUNK.get(backend, n), cells // (h * w)))
-    if backend in LANE_CHUNK or n <= most:
+    if sheet_major(shape, backend):
+        return 1
+    if backend in LANE_CHUNK:
+        return LANE_CHUNK[backend]
+    most = max(1, LANE_CELLS // (h * w))
+    if n <= most:
         return most
     return -(-n // -(-n // most))
 
@@ -126,12 +139,16 @@ def lane_chunk(n: int, shape, backend: str) -> int:
 @jax.jit
 def _reflex(retina, config):
     """Batches larger than one pass (``lane_chunk``) run pass by pass (``lax.map``, one compiled
-    pass program); the last pass is padded with empty retinas (not valid), dropped from the result."""
+    pass program); the last pass is padded with empty retinas (not valid), dropped from the result.
+    Large retinas on the CPU run one by one without a lane axis (``sheet_major``)."""
     batch = retina.shape[:-2]
     flat = retina.reshape((-1,) + retina.shape[-2:])
     n, (h, w) = flat.shape[0], flat.shape[1:]
-    chunk = lane_chunk(n, (h, w), jax.default_backend())
-    if n <= chunk:
+    backend = jax.default_backend()
+    chunk = lane_chunk(n, (h, w), backend)
+    if sheet_major((h, w), backend):
+        out = jax.lax.map(lambda x: _command_lanes(x, config), flat)
+    elif n <= chunk:
         out = _command_lanes(jnp.moveaxis(flat, 0, -1), config)
     else:
         m = -(-n // chunk)

@@ -102,3 +102,22 @@ def test_reflex_lanes_equal_per_sheet_sheets():
     dt = np.angle(np.exp(1j * (np.asarray(fast.theta, np.float64) - np.asarray(ref.theta, np.float64))))
     assert np.abs(dt).max() < ANGLE_TOL
     np.testing.assert_allclose(fast.strength, ref.strength, rtol=1e-5, atol=1e-9)
+
+
+def test_reflex_on_large_retinas_one_by_one_equals_per_sheet_sheets():
+    """Retinas above ``SHEET_CELLS`` run one at a time with no lane axis on the CPU: the same commands
+    as the per-sheet ``sheets``."""
+    from tectum.reflex import sheet_major
+
+    small = _paper_and_random(2)
+    r = np.zeros((len(small), 110, 104), np.float32)
+    r[:, 30:80, 40:90] = small  # the scenes inside a wider field of view
+    assert sheet_major(r.shape[1:], "cpu")
+    fast = tectum.reflex(r, CFG)
+    ref = tectum.sheets(r, CFG).command
+    assert np.asarray(ref.valid).any()
+    assert np.array_equal(np.asarray(fast.valid), np.asarray(ref.valid))
+    for f in ("x", "y", "width"):
+        np.testing.assert_allclose(getattr(fast, f), getattr(ref, f), atol=POS_TOL)
+    dt = np.angle(np.exp(1j * (np.asarray(fast.theta, np.float64) - np.asarray(ref.theta, np.float64))))
+    assert np.abs(dt).max() < ANGLE_TOL

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from bench import ggcnn, roofline
-from tectum.reflex import LANE_CELLS, lane_chunk
+from tectum.reflex import LANE_CELLS, lane_chunk, sheet_major
 
 
 def _scatter_transpose(x, w, s, p, op):
@@ -71,13 +71,13 @@ def test_jaxpr_flops_counts_known_programs():
 
 
 def test_lane_passes_cover_the_batch_within_the_cell_budget():
-    for backend in ("cpu", "gpu"):
-        for side in (50, 100, 300, 400):
-            for n in (1, 31, 33, 1000, 13422, 1048576):
-                c = lane_chunk(n, (side, side), backend)
-                assert c >= 1
-                assert c * side * side <= max(LANE_CELLS.get(backend, LANE_CELLS[None]), side * side)
-                if backend == "gpu":  # the fewest passes, split evenly: under one pass of padding
-                    passes = -(-n // c)
-                    assert passes * c - n < passes
-    assert lane_chunk(64, (50, 50), "cpu") == 32
+    for side in (50, 100, 300, 400):
+        for n in (1, 31, 33, 1000, 13422, 1048576):
+            c = lane_chunk(n, (side, side), "gpu")
+            assert 1 <= c and c * side * side <= LANE_CELLS
+            if n > c:  # the fewest passes, split evenly: under one retina a pass of padding
+                passes = -(-n // c)
+                assert passes * c - n < passes
+            assert lane_chunk(n, (side, side), "cpu") == (32 if side <= 100 else 1)
+    assert sheet_major((101, 100), "cpu") and not sheet_major((100, 100), "cpu")
+    assert not sheet_major((400, 400), "gpu")
