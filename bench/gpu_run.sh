@@ -24,7 +24,7 @@
 # from a call: run the stages over two or more calls (as above), not all at once, to keep every PNG.
 #
 # Knobs (environment): OUT, T_SMOKE, T_REFLEX, T_TRIALS, T_SUCCESS (seconds per stage), REFLEX_BATCHES,
-# REFLEX_SIZES, TRIAL_BATCHES, NATIVE_MAX, NATIVE_1THREAD_MAX, TRIAL_DISTINCT, SUCCESS_N,
+# REFLEX_SIZES, TRIAL_BATCHES, NATIVE_MAX, NATIVE_1THREAD_MAX, SUCCESS_N,
 # SUCCESS_FAMILIES, WORKERS.
 set -uo pipefail
 
@@ -42,10 +42,9 @@ T_TRIALS=${T_TRIALS:-560}
 T_SUCCESS=${T_SUCCESS:-560}
 REFLEX_BATCHES=${REFLEX_BATCHES:-1,16,256,4096,16384,65536,262144,1048576}
 REFLEX_SIZES=${REFLEX_SIZES:-50,100,200,300,400}
-TRIAL_BATCHES=${TRIAL_BATCHES:-1024 4096 16384 65536}
+TRIAL_BATCHES=${TRIAL_BATCHES:-1024 4096 16384 32768}
 NATIVE_MAX=${NATIVE_MAX:-16384}
 NATIVE_1THREAD_MAX=${NATIVE_1THREAD_MAX:-1024}
-TRIAL_DISTINCT=${TRIAL_DISTINCT:-16384}
 SUCCESS_N=${SUCCESS_N:-2048}
 SUCCESS_FAMILIES=${SUCCESS_FAMILIES:-}
 STAGES=${*:-smoke reflex trials success}
@@ -104,7 +103,7 @@ for s in $STAGES; do
     reflex)  stage reflex "$T_REFLEX" "$PY" -m bench.reflex --device gpu --batch-sizes "$REFLEX_BATCHES" \
                --sizes "$REFLEX_SIZES" --json "$OUT/reflex_gpu.json" ;;
     trials)  stage trials "$T_TRIALS" "$PY" -m bench.trials --device gpu --batch-sizes $TRIAL_BATCHES \
-               --native-max "$NATIVE_MAX" --native-1thread-max "$NATIVE_1THREAD_MAX" --distinct "$TRIAL_DISTINCT" \
+               --native-max "$NATIVE_MAX" --native-1thread-max "$NATIVE_1THREAD_MAX" \
                --threads "$NPROC" --workers "$WORKERS" --json "$OUT/trials_gpu.json" ;;
     success) stage success "$T_SUCCESS" "$PY" -m bench.success --device gpu --engine mjx --n "$SUCCESS_N" \
                --workers "$WORKERS" ${SUCCESS_FAMILIES:+--families $SUCCESS_FAMILIES} --json "$OUT/success_gpu.json" ;;

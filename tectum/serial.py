@@ -43,9 +43,10 @@ from typing import NamedTuple
 
 import numpy as np
 
+from tectum._numerics import EPS, RANGE_TOL, openings
 from tectum.config import ReflexConfig
 from tectum.detectors import kernels
-from tectum.hand import FINGER_TOL, INNER_MIN, PALM_TOL, SLOT_MIN
+from tectum.hand import FINGER_TOL, HAND, INNER_MIN, PALM_TOL, SLOT_MIN, UNSEEN_TOL, Hand, as_hand
 from tectum.motor import GraspCommand
 
 __all__ = ["CELL", "FINGER_CELL", "REGION", "SerialSheets", "reflex", "sheets", "footprint", "sound"]
@@ -54,7 +55,6 @@ CELL = np.dtype([("i", np.int64), ("j", np.int64), ("k", np.int64), ("excitation
 FINGER_CELL = np.dtype(CELL.descr + [("opening", np.int64)])
 REGION = np.dtype(CELL.descr + [("winner", np.float64)])
 
-_EPS = 1e-12  # as tectum.motor: weight sums at or below this divide to zero
 _SUB = 8  # as tectum.hand.footprint: quadrature points per unit length
 
 
@@ -128,11 +128,6 @@ def _detector_lists(retina, config):
     return np.concatenate(a_out), np.concatenate(b_out)
 
 
-def _openings(config) -> np.ndarray:
-    m = config.n_openings
-    return (config.max_opening / 2) * (np.arange(1, m + 1) / m)
-
-
 def _read(b_keys, b_vals, ti, tj, shape):
     """Firing of the b cells at ``(ti, tj)`` from one orientation's sorted list; zero where absent."""
     h, w = shape
@@ -154,7 +149,7 @@ def _bilinear_taps(off):
 def _concurrence_lists(a, b, config, shape):
     """Class d, e (``FINGER_CELL``) and c (``CELL``) lists from the a and b lists."""
     n, m = config.n_orient, config.n_openings
-    dist = _openings(config) + config.finger_width / 2
+    dist = openings(config) + config.finger_width / 2
     by_k = {}
     for k in range(n):
         sel = b[b["k"] == k]
@@ -243,14 +238,14 @@ def _mean_opening(cells, index, n_c, opening):
     """Per c cell: the firing-weighted mean opening of its d (or e) cells, as ``_safe_div``."""
     num = np.bincount(index, cells["excitation"] * opening[cells["opening"]], n_c)
     den = np.bincount(index, cells["excitation"], n_c)
-    return np.where(den > _EPS, num / np.where(den > _EPS, den, 1.0), 0.0)
+    return np.where(den > EPS, num / np.where(den > EPS, den, 1.0), 0.0)
 
 
 def _command(c, held, gx, gy, weight, strength, config):
     total = float(weight.sum())
 
     def mean(v):
-        return float(np.sum(weight * v)) / total if total > _EPS else 0.0
+        return float(np.sum(weight * v)) / total if total > EPS else 0.0
 
     th = c["k"] * (2 * math.pi / config.n_orient)
     theta = math.atan2(mean(np.sin(th)), mean(np.cos(th)))
@@ -260,13 +255,13 @@ def _command(c, held, gx, gy, weight, strength, config):
     return GraspCommand(x, y, theta, width, strength, total > 0)
 
 
-def _motor(retina, c, d, e, membership, strength, config, shape):
+def _motor(retina, c, d, e, membership, strength, config, shape, seen=None):
     """The averaged command over the chosen region, vetoed by its footprint, with the fallback to the
     region's most excited cell (``tectum.motor.motor_command``)."""
     if len(c) == 0:
         return GraspCommand(0.0, 0.0, 0.0, 0.0, strength, False)
     h, w = shape
-    opening = _openings(config)
+    opening = openings(config)
     c_key = (c["k"] * h + c["i"]) * w + c["j"]  # sorted: c is built in (k, i, j) order
 
     def index(cells):
@@ -288,8 +283,8 @@ def _motor(retina, c, d, e, membership, strength, config, shape):
     best = int(np.argmax(region))  # first maximum in (k, i, j) order, as argmax of the dense map
     best_w[best] = region[best]
     fallback = _command(c, held, gx, gy, best_w, strength, config)
-    ok_avg = averaged.valid and sound(retina, averaged, config)
-    ok_best = fallback.valid and sound(retina, fallback, config)
+    ok_avg = averaged.valid and sound(retina, averaged, config, seen)
+    ok_best = fallback.valid and sound(retina, fallback, config, seen)
     out = averaged if ok_avg or not ok_best else fallback
     return out._replace(valid=bool(ok_avg or ok_best))
 
@@ -301,12 +296,16 @@ class Footprint(NamedTuple):
     left: float
     right: float
     palm: float
+    unseen: float = 0.0
 
 
-def footprint(retina, command, max_opening=5.0, finger_length=5.0, finger_width=1.0) -> Footprint:
+def footprint(retina: np.ndarray, command, hand: Hand = HAND, seen=None) -> Footprint:
     """``tectum.hand.footprint`` in numpy: the same midpoint quadrature (``_SUB`` points per unit
-    along each side of every part), for one command on one retina ``[H, W]``."""
-    l, fw = finger_length, finger_width
+    along each side of every part), for one command on one retina ``[H, W]`` and a ``Hand`` (or a
+    config carrying one), whose squares ``seen`` (bool ``[H, W]``, default all) were seen."""
+    hand = as_hand(hand)
+    h_, w_ = retina.shape
+    max_opening, l, fw = hand.max_opening, hand.finger_length, hand.finger_width
     half = min(max(float(command.width), 0.0), max_opening) / 2.0
     c, s = math.cos(command.theta), math.sin(command.theta)
 
@@ -315,29 +314,36 @@ def footprint(retina, command, max_opening=5.0, finger_length=5.0, finger_width=
         tt = t0 + (t1 - t0) * ((np.arange(nt) + 0.5) / nt)[None, :]
         px = command.x + ss * c - tt * s
         py = command.y + ss * s + tt * c
-        val = _gather(retina, np.floor(py).astype(np.int64), np.floor(px).astype(np.int64))
-        return float(np.mean(val)) * abs((s1 - s0) * (t1 - t0))
+        i, j = np.floor(py).astype(np.int64), np.floor(px).astype(np.int64)
+        inside = (i >= 0) & (i < h_) & (j >= 0) & (j < w_)
+        if seen is not None:
+            inside &= seen[np.clip(i, 0, h_ - 1), np.clip(j, 0, w_ - 1)]
+        val = np.where(inside, _gather(retina, i, j), 0.0)
+        area = abs((s1 - s0) * (t1 - t0))
+        return float(np.mean(val)) * area, (1.0 - float(np.mean(inside))) * area
 
     n_l = int(math.ceil(_SUB * l))
     n_f = int(math.ceil(_SUB * fw))
     n_w = int(math.ceil(_SUB * (max_opening + 2 * fw)))
+    left, right, palm = (overlap(0.0, l, half, half + fw, n_l, n_f), overlap(0.0, l, -half - fw, -half, n_l, n_f),
+                         overlap(-fw, 0.0, -half - fw, half + fw, n_f, n_w))
     return Footprint(
-        slot=overlap(0.0, l, -half, half, n_l, n_w),
-        inner=overlap(0.0, l / 2, -half, half, n_l // 2 + 1, n_w),
-        left=overlap(0.0, l, half, half + fw, n_l, n_f),
-        right=overlap(0.0, l, -half - fw, -half, n_l, n_f),
-        palm=overlap(-fw, 0.0, -half - fw, half + fw, n_f, n_w),
+        slot=overlap(0.0, l, -half, half, n_l, n_w)[0],
+        inner=overlap(0.0, l / 2, -half, half, n_l // 2 + 1, n_w)[0],
+        left=left[0], right=right[0], palm=palm[0],
+        unseen=left[1] + right[1] + palm[1],
     )
 
 
-def sound(retina, command, config: ReflexConfig = ReflexConfig()) -> bool:
-    """``tectum.hand.clear`` in numpy: the hand of ``config`` at ``command`` is geometrically sound."""
+def sound(retina: np.ndarray, command, config: ReflexConfig = ReflexConfig(), seen=None) -> bool:
+    """``tectum.hand.clear`` in numpy: the hand of ``config`` at ``command`` is geometrically sound
+    on the squares ``seen``."""
     if not all(math.isfinite(v) for v in (command.x, command.y, command.theta, command.width)):
         return False
     if not 0 < command.width <= config.max_opening + 1e-4:
         return False
-    f = footprint(retina, command, config.max_opening, config.finger_length, config.finger_width)
-    return (f.left <= FINGER_TOL and f.right <= FINGER_TOL and f.palm <= PALM_TOL
+    f = footprint(retina, command, config.hand, seen)
+    return (f.left <= FINGER_TOL and f.right <= FINGER_TOL and f.palm <= PALM_TOL and f.unseen <= UNSEEN_TOL
             and f.slot >= SLOT_MIN and f.inner >= INNER_MIN)
 
 
@@ -351,15 +357,15 @@ def _retina(retina) -> np.ndarray:
     return r if np.issubdtype(r.dtype, np.floating) else r.astype(np.float32)
 
 
-def sheets(retina, config: ReflexConfig = ReflexConfig()) -> SerialSheets:
+def sheets(retina: np.ndarray, config: ReflexConfig = ReflexConfig(), seen=None) -> SerialSheets:
     """Every list of the serial reflex (see ``SerialSheets``) for one retina ``[H, W]``.
 
-    A retina holding a non-finite value is treated as ``tectum.reflex`` treats it: as empty, with
-    ``valid=False``.
+    A retina holding a non-finite value or one outside [0, 1] is treated as ``tectum.reflex`` treats
+    it: as empty, with ``valid=False``.
     """
     retina = _retina(retina)
     shape = retina.shape
-    if not np.isfinite(retina).all():
+    if not (np.isfinite(retina).all() and retina.min() >= -RANGE_TOL and retina.max() <= 1 + RANGE_TOL):
         empty_cells, empty_fingers = np.empty(0, CELL), np.empty(0, FINGER_CELL)
         regions, zero_regions, zero_winner, membership, strength = _select(empty_cells, config, shape)
         return SerialSheets(empty_cells, empty_cells, empty_fingers, empty_fingers, empty_cells, regions,
@@ -368,16 +374,18 @@ def sheets(retina, config: ReflexConfig = ReflexConfig()) -> SerialSheets:
     a, b = _detector_lists(retina, config)
     d, e, c = _concurrence_lists(a, b, config, shape)
     regions, zero_regions, zero_winner, membership, strength = _select(c, config, shape)
-    cmd = _motor(retina, c, d, e, membership, strength, config, shape)
+    if seen is not None:  # as tectum.reflex takes it: bool [H, W], the squares the retina saw
+        seen = np.broadcast_to(np.asarray(seen, bool), shape)
+    cmd = _motor(retina, c, d, e, membership, strength, config, shape, seen)
     cmd = cmd._replace(valid=bool(cmd.valid and strength > float(config.min_strength)))
     return SerialSheets(a, b, d, e, c, regions, zero_regions, zero_winner, membership, cmd)
 
 
-def reflex(retina, config: ReflexConfig = ReflexConfig()) -> GraspCommand:
+def reflex(retina: np.ndarray, config: ReflexConfig = ReflexConfig(), seen=None) -> GraspCommand:
     """The grasp reflex, serially: one ``GraspCommand`` of Python floats (and a bool ``valid``) for
     one retina ``[H, W]``; the same command as ``tectum.reflex`` to float32 rounding.
 
     Raises:
       ValueError, TypeError: a retina that is not one ``(H, W)`` array of numbers.
     """
-    return sheets(retina, config).command
+    return sheets(retina, config, seen).command

@@ -72,8 +72,8 @@ def test_mjx_on_gpu_agrees_with_native(scenes):
     with jax.default_device(jax.devices("cpu")[0]):
         cmd = jax.tree_util.tree_map(np.asarray, tectum.reflex(np.stack([s.retina for s in scenes]).astype(np.float32)))
     cfg = TrialConfig().replace(map_batch=len(objs))
-    mjx = _trials.run(objs, cmd, cfg, engine="mjx", devices=GPUS[:1], skip_unattempted=False)
-    nat = _trials.run(objs, cmd, cfg, engine="native", skip_unattempted=False)
+    mjx = _trials.run(objs, cmd, cfg, engine="mjx", devices=GPUS[:1])
+    nat = _trials.run(objs, cmd, cfg, engine="native")
     assert mjx.finite.all()
     assert np.array_equal(mjx.attempted, nat.attempted)
     assert nat.success.any()
@@ -98,6 +98,6 @@ def test_mjx_sharded_over_gpus_equals_one_gpu(scenes):
     objs = [s.polygons for s in sc]
     cmd = jax.tree_util.tree_map(np.asarray, tectum.reflex(np.stack([s.retina for s in sc]).astype(np.float32)))
     cfg = TrialConfig().replace(map_batch=len(objs))
-    one = _trials.run(objs, cmd, cfg, devices=GPUS[:1], skip_unattempted=False)
-    many = _trials.run(objs, cmd, cfg, devices=GPUS, skip_unattempted=False)
+    one = _trials.run(objs, cmd, cfg, devices=GPUS[:1])
+    many = _trials.run(objs, cmd, cfg, devices=GPUS)
     assert np.array_equal(one.success, many.success)
