@@ -86,6 +86,8 @@ def main(argv=None):
     p.add_argument("--device", default=None, help="cpu or gpu (default: JAX's default backend)")
     p.add_argument("--no-native", action="store_true", help="skip native MuJoCo (e.g. at GPU batch sizes)")
     p.add_argument("--native-max", type=int, default=4096, help="largest batch also run natively")
+    p.add_argument("--native-1thread-max", type=int, default=None,
+                   help="largest batch also run natively on one thread (default: --native-max)")
     p.add_argument("--threads", type=int, default=os.cpu_count() or 1, help="native multithreaded rollout threads")
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="processes building scenes")
     p.add_argument("--map-batch", type=int, default=None,
@@ -127,7 +129,10 @@ def main(argv=None):
                       "devices": len(devices)}
         prog.update(1, f"batch {b}: native")
         if not a.no_native and b <= a.native_max:
+            one_max = a.native_max if a.native_1thread_max is None else a.native_1thread_max
             for name, threads in (("native_1thread", 1), ("native_mt", a.threads)):
+                if threads == 1 and b > one_max:
+                    continue
                 t0 = time.perf_counter()
                 raw = st.run(setup, "native", threads=threads)
                 secs = time.perf_counter() - t0
@@ -136,7 +141,8 @@ def main(argv=None):
                              "success": res.success.mean(), "peak_host_mb": _peak_rss_mb()}
                 prog.update(1)
             row["mjx_over_native_mt"] = row["mjx"]["trials_per_s"] / row["native_mt"]["trials_per_s"]
-            row["mjx_over_native_1thread"] = row["mjx"]["trials_per_s"] / row["native_1thread"]["trials_per_s"]
+            if "native_1thread" in row:
+                row["mjx_over_native_1thread"] = row["mjx"]["trials_per_s"] / row["native_1thread"]["trials_per_s"]
             row["agreement_mjx_native"] = float(np.mean(mjx_res.success == res.success))
         else:
             prog.update(2)

@@ -153,7 +153,36 @@ def _command_lanes(retina: jax.Array, seen: jax.Array, config: ReflexConfig) -> 
     return stages(retina, config, LANES, seen)[1]
 
 
-LANE_CHUNK = {"cpu": 32}  # retinas per pass of the lane program, by backend (others: the whole batch)
+LANE_CHUNK = {"cpu": 32}  # retinas per pass of the lane program, by backend (others: LANE_CELLS)
+LANE_CELLS = 2 ** 25  # off the CPU: retina cells per pass
+SHEET_CELLS = {"cpu": 100 * 100}  # larger retinas run one at a time with no lane axis, by backend
+
+
+def sheet_major(shape, backend: str) -> bool:
+    """Whether retinas of ``shape = (H, W)`` run one at a time with no lane axis, so that their own
+    W axis carries the vector operations (on the CPU above ``SHEET_CELLS``: a 32-lane pass of 300 x 300
+    retinas streams ~1 GB of maps through memory; one retina at a time ran 2.25x faster there, lanes
+    of one 2.9x slower; at 100 x 100 the three tie, at 50 x 50 lanes of 32 win by 1.9x)."""
+    return backend in SHEET_CELLS and shape[0] * shape[1] > SHEET_CELLS[backend]
+
+
+def lane_chunk(n: int, shape, backend: str) -> int:
+    """Retinas per pass of the lane program for a batch of ``n`` retinas of ``shape = (H, W)``.
+
+    On the CPU a pass holds ``LANE_CHUNK`` retinas, so that its maps stay in cache (at batch 1024
+    whole-batch passes ran at half the rate of passes of 32-64), or one (``sheet_major``). Elsewhere a
+    pass takes up to ``LANE_CELLS`` cells (XLA keeps about 375 bytes of live maps a retina cell: 2^25
+    cells is about 12.6 GB), split evenly over the fewest passes, so that a GPU gets the largest batch
+    its memory holds and little padding."""
+    h, w = shape
+    if sheet_major(shape, backend):
+        return 1
+    if backend in LANE_CHUNK:
+        return LANE_CHUNK[backend]
+    most = max(1, LANE_CELLS // (h * w))
+    if n <= most:
+        return most
+    return -(-n // -(-n // most))
 
 
 @jax.jit
@@ -162,16 +191,21 @@ def batched_reflex(retina: jax.Array, config: ReflexConfig, seen: jax.Array | No
     and ``seen`` bool of the same shape (``check_seen``; None: all seen) to commands ``[...]``,
     through the ``LANES`` layout.
 
-    Batches above ``LANE_CHUNK`` run chunk by chunk (``lax.map``, one compiled chunk program): a
-    chunk's maps stay in cache, where a whole batch's [H, W, N] maps are streamed from memory by every
-    stage (docs/measurements.md). A GPU wants the whole batch at once: no chunking off the CPU."""
-    chunk = LANE_CHUNK.get(jax.default_backend())
+    Batches larger than one pass (``lane_chunk``) run pass by pass (``lax.map``, one compiled pass
+    program): on the CPU a pass's maps stay in cache, where a whole batch's [H, W, N] maps are
+    streamed from memory by every stage (docs/measurements.md); the last pass is padded with empty
+    retinas (not valid), dropped from the result. Large retinas on the CPU run one by one without a
+    lane axis (``sheet_major``)."""
     batch = retina.shape[:-2]
     seen = check_seen(seen, retina)
     flat = retina.reshape((-1,) + retina.shape[-2:])
     flat_seen = seen.reshape(flat.shape)
     n, (h, w) = flat.shape[0], flat.shape[1:]
-    if chunk is None or n <= chunk:
+    backend = jax.default_backend()
+    chunk = lane_chunk(n, (h, w), backend)
+    if sheet_major((h, w), backend):
+        out = jax.lax.map(lambda xs: _command_lanes(xs[0], xs[1], config), (flat, flat_seen))
+    elif n <= chunk:
         out = _command_lanes(jnp.moveaxis(flat, 0, -1), jnp.moveaxis(flat_seen, 0, -1), config)
     else:
         m = -(-n // chunk)
