@@ -27,7 +27,7 @@ from tectum._numerics import EPS, box_sum, padded, safe_div, shifted_sum
 from tectum.concurrence import both, stencil_taps
 from tectum.config import ReflexConfig
 from tectum.detectors import field_sums, fire
-from tectum.hand import clear
+from tectum.fit import choose
 from tectum.motor import GraspCommand
 from tectum.select import awkwardness, winner_take_all
 
@@ -90,19 +90,6 @@ def orient_select(c, config: ReflexConfig):
     membership = orient_pool(winner, config)
     strength = sum(jnp.sum(wk * rk, axis=sheet) for wk, rk in zip(winner, regions))
     return regions, winner, membership, strength
-
-
-def _clear_each(retina, commands, config, seen=None):
-    """``tectum.hand.clear`` of every candidate command: leaves ``[n, *lanes]``, returns ``[n, *lanes]``
-    (one footprint program for all candidates, not one per candidate)."""
-    if seen is None:
-        seen = jnp.ones(retina.shape, bool)
-    each = jax.vmap(clear, in_axes=(None, 0, None, None))
-    if retina.ndim == 2:
-        return each(retina, commands, config, seen)
-    if retina.ndim != 3:
-        raise ValueError(f"the motor stage takes [H, W] or [H, W, lanes] retinas, got {retina.shape}")
-    return jax.vmap(each, in_axes=(2, 1, None, 2), out_axes=1)(retina, commands, config, seen)
 
 
 def command_from_openings(retina, c, o_left, o_right, membership, strength, config, seen=None):
@@ -172,7 +159,4 @@ def command_from_openings(retina, c, o_left, o_right, membership, strength, conf
     sh_b, held_b = read(shift), read(held)
     cos_b, sin_b = jnp.asarray(cos)[kb], jnp.asarray(sin)[kb]
     best = finish(top, cos_b, sin_b, (jb + 0.5) - sin_b * sh_b, (ib + 0.5) + cos_b * sh_b, held_b)
-    ok = _clear_each(retina, jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), averaged, best), config, seen)
-    ok_avg, ok_best = averaged.valid & ok[0], best.valid & ok[1]
-    out = jax.tree_util.tree_map(lambda a, b: jnp.where(ok_avg, a, jnp.where(ok_best, b, a)), averaged, best)
-    return out._replace(valid=ok_avg | ok_best)
+    return choose(averaged, best, retina, config, seen)
