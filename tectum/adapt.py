@@ -76,15 +76,19 @@ def _shifted(x, axis, start, size):
     return x[tuple(idx)]
 
 
-def _pad(xp, x, r, axes=(0, 1), linear=True):
-    """``x`` padded by ``r`` on ``axes``: continued linearly (odd reflection about the edge square,
-    ``x[-d] = 2 x[0] - x[d]``, so a light gradient runs on beyond the retina) or, with
-    ``linear=False``, by repeating the edge square. Materialised on JAX (XLA's CPU loops run slowly
-    on a pad fused into many slices, as in ``tectum.detectors``)."""
+def _pad(xp, x, r, axes=(0, 1), mode="linear"):
+    """``x`` padded by ``r`` on ``axes``: ``"linear"``, continued linearly (odd reflection about the
+    edge square, ``x[-d] = 2 x[0] - x[d]``, so a light gradient runs on beyond the retina); ``"edge"``,
+    the edge square repeated; ``"mirror"``, mirrored about the edge square (``x[-d] = x[d]``: a
+    square's neighbours beyond the edge are never itself). Materialised on JAX (XLA's CPU loops run
+    slowly on a pad fused into many slices, as in ``tectum.detectors``)."""
     pad = [(0, 0)] * x.ndim
     for a in axes:
         pad[a] = (r, r)
-    out = xp.pad(x, pad, mode="reflect", reflect_type="odd") if linear else xp.pad(x, pad, mode="edge")
+    if mode == "linear":
+        out = xp.pad(x, pad, mode="reflect", reflect_type="odd")
+    else:
+        out = xp.pad(x, pad, mode="edge" if mode == "edge" else "reflect")
     return jax.lax.optimization_barrier(out) if xp is jnp else out
 
 
@@ -102,12 +106,12 @@ def _window(xp, x, n, axis, op):
     return op(_shifted(cur, axis, 0, size), _shifted(cur, axis, n - span, size))
 
 
-def _filter(xp, x, r, op, linear):
+def _filter(xp, x, r, op, mode):
     """``op`` over the ``(2r + 1)^2`` square window of every square (separable: rows, then columns),
     the sheet continued beyond its edges as ``_pad`` says."""
     n = 2 * r + 1
     for axis in (0, 1):
-        x = _window(xp, _pad(xp, x, r, (axis,), linear), n, axis, op)
+        x = _window(xp, _pad(xp, x, r, (axis,), mode), n, axis, op)
     return x
 
 
@@ -121,10 +125,10 @@ def _mean3(xp, x):
 
 
 def _neighbours(xp, x):
-    """The minimum and maximum over each square's eight neighbours (itself excluded; the edge squares
-    repeated beyond the sheet)."""
+    """The minimum and maximum over each square's eight neighbours (itself excluded; the sheet
+    mirrored beyond its edges)."""
     h, w = x.shape[:2]
-    p = _pad(xp, x, 1, linear=False)
+    p = _pad(xp, x, 1, mode="mirror")
     ring = [p[1 + di:1 + di + h, 1 + dj:1 + dj + w] for di in (-1, 0, 1) for dj in (-1, 0, 1) if di or dj]
     lo, hi = ring[0], ring[0]
     for v in ring[1:]:
@@ -140,7 +144,7 @@ def background(retina, surround: int, xp=jnp):
     into a bright hole) and the maximum continues its input linearly: exact on a linear gradient up
     to the edges (the minimum of a ramp is the ramp moved by the window's half-size, the maximum
     moves it back)."""
-    b = _filter(xp, _filter(xp, _mean3(xp, retina), surround, xp.minimum, False), surround, xp.maximum, True)
+    b = _filter(xp, _filter(xp, _mean3(xp, retina), surround, xp.minimum, "edge"), surround, xp.maximum, "linear")
     return xp.clip(b, 0.0, MAX_BACKGROUND)
 
 
