@@ -19,6 +19,9 @@ Families (issue 2's list, plus benchmark-like shapes):
 
 Each generator ``f(rng, shape) -> list[np.ndarray]`` returns placed polygons: random position,
 random continuous angle.
+
+Scenes with heights (stacked bodies, flat and tall objects, height maps) are ``tectum.sim.heights``,
+re-exported here as ``HEIGHT_FAMILIES``, ``generate_heights`` and ``make_height_scene``.
 """
 from __future__ import annotations
 
@@ -30,7 +33,8 @@ import numpy as np
 from tectum.raster import check_polygon, polygon_area, rasterise
 
 __all__ = ["Scene", "FAMILIES", "GRASPABLE", "MARGIN", "CLEARANCE", "make_scene", "generate",
-           "convex_pieces", "polygon_distance", "from_mesh"]
+           "convex_pieces", "polygon_distance", "from_mesh",
+           "HEIGHT_FAMILIES", "HeightScene", "generate_heights", "make_height_scene"]
 
 MARGIN = 7.0  # retina units kept free at every edge: finger length 5 + palm 1 + 1 of slack
 CLEARANCE = 2.0  # least gap between two objects of a scene, retina units
@@ -430,3 +434,6 @@ def from_mesh(mesh, cell_size: float = 1.0, shape=(50, 50)) -> Scene:
     centre = np.array([shape[1] / 2.0, shape[0] / 2.0])
     polys = [p / _MESH_SUB - n / _MESH_SUB + centre for p in _boundary_loops(mask)]
     return Scene(polys, rasterise(polys, shape), "mesh")
+
+
+from .heights import HEIGHT_FAMILIES, HeightScene, generate_heights, make_height_scene  # noqa: E402

@@ -1,16 +1,18 @@
 """tectum: a visual grasp reflex as a parallel neural sheet (after R. L. Didday, "Thoughts about a
 visual guided grasp reflex").
 
-Public face: ``ReflexConfig``, ``GraspCommand``, ``reflex``, ``sheets``, ``validate``, ``rasterise``,
+Public face: ``ReflexConfig``, ``GraspCommand``, ``reflex``, ``sheets``, ``validate``, ``rasterise``;
+the reflex on height maps ``reflex_height`` (``HeightConfig``, ``HeightCommand``, module ``height``);
 and the submodules ``serial`` (the paper's own serial organisation), ``hand`` (the hand's geometry and
 the soundness test) and ``paper`` (the paper's scenes). ``tectum.plot`` (matplotlib drawings) and
 ``tectum.image`` (pictures to retinas) are imported on demand.
 """
-from tectum import hand, paper, serial
+from tectum import hand, height, paper, serial
 from tectum.config import ReflexConfig
+from tectum.height import HeightCommand, HeightConfig, reflex_height
 from tectum.motor import GraspCommand
 from tectum.raster import rasterise
 from tectum.reflex import Sheets, reflex, sheets, validate
 
 __all__ = ["ReflexConfig", "GraspCommand", "Sheets", "reflex", "sheets", "validate", "rasterise",
-           "hand", "paper", "serial"]
+           "HeightConfig", "HeightCommand", "reflex_height", "hand", "height", "paper", "serial"]

@@ -156,17 +156,29 @@ def shifted_sum(xp: jnp.ndarray, taps, shape) -> jnp.ndarray:
     return out if out is not None else jnp.zeros((h, w) + xp.shape[2:], xp.dtype)
 
 
-def orient_maps(retina: jnp.ndarray, config: ReflexConfig):
+_EXCITATORY = (0, 2)  # field order of ``kernels``: a excitatory, a inhibitory, b excitatory, b inhibitory
+
+
+def orient_maps(retina: jnp.ndarray, config: ReflexConfig, inhibit: jnp.ndarray | None = None):
     """``tongue_and_bound`` as two tuples of ``n_orient`` maps ``[H, W, *lanes]`` (the reflex's
-    internal form: XLA's CPU loops run several times faster on these than on one stacked array)."""
+    internal form: XLA's CPU loops run several times faster on these than on one stacked array).
+
+    ``inhibit``: a sheet like ``retina`` that the inhibitory fields read instead (the excitatory ones
+    read ``retina``); ``tectum.height`` feeds "object to grip" and "obstacle" sheets this way. Each
+    kernel is applied only to the sheets its fields read."""
     radius = kernel_radius(config)
     taps, index = _tap_program(config.n_orient, float(config.max_opening), float(config.finger_length),
                                float(config.finger_width), radius)
     h, w = retina.shape[:2]
     pad = [(radius, radius), (radius, radius)] + [(0, 0)] * (retina.ndim - 2)
-    xp = jax.lax.optimization_barrier(jnp.pad(retina, pad))  # a pad fused into 500 slices is slow
-    maps = [shifted_sum(xp, t, (h, w)) for t in taps]
-    a, b = zip(*(_fire(*(maps[u] for u in row), config) for row in index))
+    sheets = (retina,) if inhibit is None else (retina, inhibit)
+    xp = jax.lax.optimization_barrier(tuple(jnp.pad(s, pad) for s in sheets))  # a pad fused into 500 slices is slow
+    reads = [[(u, 0 if inhibit is None or f in _EXCITATORY else 1) for f, u in enumerate(row)] for row in index]
+    maps = {}
+    for u, s in (key for row in reads for key in row):
+        if (u, s) not in maps:
+            maps[u, s] = shifted_sum(xp[s], taps[u], (h, w))
+    a, b = zip(*(_fire(*(maps[key] for key in row), config) for row in reads))
     return jax.lax.optimization_barrier((tuple(a), tuple(b)))
 
 

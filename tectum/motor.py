@@ -85,27 +85,32 @@ def motor_command(retina, c, d, e, membership, strength, config):
     return command_from_openings(retina, list(c), list(o_left), list(o_right), list(membership), strength, config)
 
 
-def _clear(retina, commands, config):
-    """``tectum.hand.clear`` of every candidate command: leaves ``[n, *lanes]``, returns ``[n, *lanes]``
-    (one footprint program for all candidates, not one per candidate)."""
-    from tectum.hand import clear
+def _clear(retina, commands, config, clear=None):
+    """``clear`` (default ``tectum.hand.clear``) of every candidate command: leaves ``[n, *lanes]``,
+    returns ``[n, *lanes]`` (one footprint program for all candidates, not one per candidate).
+    ``retina`` is whatever ``clear`` reads: an array or a tuple of arrays ``[H, W, *lanes]``."""
+    if clear is None:
+        from tectum.hand import clear
 
     each = jax.vmap(clear, in_axes=(None, 0, None))
-    if retina.ndim == 2:
+    ndim = {leaf.ndim for leaf in jax.tree_util.tree_leaves(retina)}
+    if ndim == {2}:
         return each(retina, commands, config)
-    if retina.ndim != 3:
-        raise ValueError(f"the motor stage takes [H, W] or [H, W, lanes] retinas, got {retina.shape}")
+    if ndim != {3}:
+        raise ValueError(f"the motor stage takes [H, W] or [H, W, lanes] retinas, got ranks {sorted(ndim)}")
     return jax.vmap(each, in_axes=(2, 1, None), out_axes=1)(retina, commands, config)
 
 
-def command_from_openings(retina, c, o_left, o_right, membership, strength, config):
+def command_from_openings(retina, c, o_left, o_right, membership, strength, config, clear=None):
     """``motor_command`` from each cell's d- and e-weighted mean openings instead of d and e.
 
     Args:
-      retina: ``[H, W, *lanes]`` (at most one lane axis).
+      retina: ``[H, W, *lanes]`` (at most one lane axis), or whatever ``clear`` reads.
       c, o_left, o_right, membership: sequences of ``n_orient`` maps ``[H, W, *lanes]``
         (``o_left``, ``o_right`` as ``tectum.concurrence.finger_room`` gives them).
       strength: ``[*lanes]``.
+      clear: the veto's footprint test ``clear(retina, command, config) -> bool`` of one unbatched
+        command on one sheet (default ``tectum.hand.clear``).
     Returns:
       ``GraspCommand`` with leaves ``[*lanes]``.
     """
@@ -164,7 +169,7 @@ def command_from_openings(retina, c, o_left, o_right, membership, strength, conf
     sh_b, held_b = read(shift), read(held)
     cos_b, sin_b = jnp.asarray(cos)[kb], jnp.asarray(sin)[kb]
     best = finish(top, cos_b, sin_b, (jb + 0.5) - sin_b * sh_b, (ib + 0.5) + cos_b * sh_b, held_b)
-    ok = _clear(retina, jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), averaged, best), config)
+    ok = _clear(retina, jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), averaged, best), config, clear)
     ok_avg, ok_best = averaged.valid & ok[0], best.valid & ok[1]
     out = jax.tree_util.tree_map(lambda a, b: jnp.where(ok_avg, a, jnp.where(ok_best, b, a)), averaged, best)
     return out._replace(valid=ok_avg | ok_best)

@@ -106,25 +106,33 @@ def _command_lanes(retina: jnp.ndarray, config: ReflexConfig) -> GraspCommand:
 LANE_CHUNK = {"cpu": 32}  # retinas per pass of the lane program, by backend (others: the whole batch)
 
 
-@jax.jit
-def _reflex(retina, config):
-    """Batches above ``LANE_CHUNK`` run chunk by chunk (``lax.map``, one compiled chunk program):
-    a chunk's maps stay in cache, where a whole batch's [H, W, N] maps are streamed from memory by
-    every stage (on this 2-core CPU, throughput at batch 1024 was half that at batch 32-64). A GPU
-    wants the whole batch at once, so there is no chunking off the CPU."""
+def over_lanes(program, retina, config, lanes_per_sheet: int = 1):
+    """``program(sheets [H, W, N], config)`` (leaves ``[N]``) on ``retina (..., H, W)``, leaves shaped
+    like its batch. Batches above ``LANE_CHUNK / lanes_per_sheet`` sheets run chunk by chunk
+    (``lax.map``, one compiled chunk program): a chunk's maps stay in cache, where a whole batch's
+    [H, W, N] maps are streamed from memory by every stage (on this 2-core CPU, throughput at batch
+    1024 was half that at batch 32-64). A GPU wants the whole batch at once, so there is no chunking
+    off the CPU. ``lanes_per_sheet``: lanes the program makes of each sheet (``tectum.height``: one a
+    height slice), so a chunk holds as many lanes as the darkness reflex's."""
     chunk = LANE_CHUNK.get(jax.default_backend())
+    chunk = None if chunk is None else max(1, chunk // lanes_per_sheet)
     batch = retina.shape[:-2]
     flat = retina.reshape((-1,) + retina.shape[-2:])
     n, (h, w) = flat.shape[0], flat.shape[1:]
     if chunk is None or n <= chunk:
-        out = _command_lanes(jnp.moveaxis(flat, 0, -1), config)
+        out = program(jnp.moveaxis(flat, 0, -1), config)
     else:
         m = -(-n // chunk)
         flat = jnp.pad(flat, [(0, m * chunk - n), (0, 0), (0, 0)])  # empty retinas: not valid
         chunks = jnp.moveaxis(flat.reshape(m, chunk, h, w), 1, -1)
-        out = jax.lax.map(lambda x: _command_lanes(x, config), chunks)
+        out = jax.lax.map(lambda x: program(x, config), chunks)
         out = jax.tree_util.tree_map(lambda v: v.reshape(-1)[:n], out)
     return jax.tree_util.tree_map(lambda v: v.reshape(batch), out)
+
+
+@jax.jit
+def _reflex(retina, config):
+    return over_lanes(_command_lanes, retina, config)
 
 
 @jax.jit

@@ -1,0 +1,295 @@
+"""The reflex in a three-dimensional world: a height map -> height slices -> the darkness reflex's
+stages on each slice -> a soft winner-take-all over slices -> a command with a grasp height ``z``.
+
+Paper (conclusion): "The most important alteration would be to have the system function in a three
+dimensional world ... Most of Guzman's features are local in nature ... the reflex is of value only if
+it is extremely fast." The detectors stay local and the same: only what they look at changes.
+
+Input: a height map ``[..., H, W]``, the height (cm, = retina units) of the surface above each square,
+averaged over the square (what a depth camera resampled onto the grid gives, ``tectum.sim.camera``);
+the table is 0. A non-finite square is unknown (a camera's missing pixel): a finger may not go there and
+it holds nothing to grip.
+
+The hand's vertical geometry: its fingers reach ``finger_depth`` (the sim's 4 cm) below the palm, and
+the palm plate reaches as low as the fingertips (``tectum.sim.world``). A grasp at height ``z`` lowers
+the fingertips to ``z`` above the table and closes the fingers there; they press on whatever lies
+between ``z`` and ``z + finger_depth``.
+
+Height slices (our choice, where the issue leaves it open): ``n_slices`` static grasp heights
+``z_s = floor + s * finger_depth / 2`` (0.5, 2.5 and 4.5 cm for the sim's hand). Half the fingers' depth
+apart, so whatever an object rests on, some slice puts the fingertips at most 2 cm above its support,
+leaving at least half the finger on the object above; three slices reach supports up to 4.5 cm high
+while keeping the cost near three darkness reflexes (the issue's budget). At each slice two
+darkness-like sheets, read by the SAME kernels (``tectum.detectors.orient_maps``):
+
+  grip     ``occupancy(h, z_s + grip)``: object reaching at least ``grip`` (1 cm) above the fingertips,
+           read by the excitatory fields (class a's slot, class b's inward side): something to hold;
+  obstacle ``occupancy(h, z_s)``: anything taller than the fingertips, read by the inhibitory fields
+           (class a's finger flanks and palm row, class b's finger row): where a finger or the palm
+           goes down, nothing may stand taller than the fingers' lowest point.
+
+Then the darkness reflex's concurrence (``orient_finger_room``) and selection (``orient_select``) run
+on every slice at once (slices are lanes). Across slices, a second soft winner-take-all with the same
+tempered softmax picks the grasp height: slice ``s`` competes with its strongest region's pooled firing,
+biased by ``exp(-bias_height * (z_s - z_0) / finger_depth)``: an awkwardness bias, as the paper's for
+the arm, that prefers the lower grasp (more finger on the object, less torque) when two slices see the
+same grasp. The motor stage (``command_from_openings``) reads the slices' maps mixed by those weights;
+``z`` is the weighted mean slice height, and its veto checks the hand against both sheets mixed alike
+(``clear``: fingers and palm off the obstacle sheet, slot holding grip sheet). Flat objects lower than
+``floor + grip`` never excite class a: the command is declined (``valid=False``).
+
+Occupancy: a square's mean height does not say how much of it is above ``z``. Our model: a square holds
+at most two surfaces, the highest and the lowest of its 3 x 3 neighbourhood, ``hi`` and ``lo``, in the
+proportion that gives its mean height ``h``; the part above ``z`` is then 1 (``z < lo``),
+``(h - lo) / (hi - lo)`` (``lo <= z < hi``) or 0. For a prism's edge square (its neighbours hold the
+prism's top and the table), that is exactly the proportion of it that the prism covers: on prisms
+standing on the table, every object taller than ``floor + grip``, the lowest slice's two sheets are the
+darkness retina, so the height reflex's (x, y, theta, width) are the darkness reflex's
+(``tests/test_height.py``).
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from tectum.concurrence import orient_finger_room
+from tectum.config import ReflexConfig
+from tectum.detectors import orient_maps
+from tectum.hand import clear as footprint_clear
+from tectum.motor import command_from_openings
+from tectum.reflex import over_lanes
+from tectum.select import orient_select
+
+__all__ = ["HeightConfig", "HeightCommand", "HeightSheets", "occupancy", "height_slices", "reflex_height",
+           "height_sheets", "FINGER_DEPTH"]
+
+FINGER_DEPTH = 4.0  # cm: the sim's fingers; used only while ``ReflexConfig.hand`` has no finger_depth
+
+
+class HeightCommand(NamedTuple):
+    """``tectum.GraspCommand``'s fields and meaning, plus ``z``: the fingertips' height above the table
+    when the fingers close (cm). Leaves have the height map's batch shape."""
+    x: jnp.ndarray
+    y: jnp.ndarray
+    theta: jnp.ndarray
+    width: jnp.ndarray
+    z: jnp.ndarray
+    strength: jnp.ndarray
+    valid: jnp.ndarray
+
+
+@dataclasses.dataclass(frozen=True)
+class HeightConfig:
+    """The height reflex: the darkness reflex's config and the slices.
+
+    reflex: ``ReflexConfig`` (the hand, the kernels, gains; shared with the darkness reflex).
+    Static:
+      n_slices: grasp heights ``z_s = floor + s * finger_depth / 2``, ``s < n_slices``.
+      floor: the lowest fingertip height, cm (the sim stops its fingertips 0.3 cm above the table).
+      grip: the least object height above the fingertips worth closing on, cm (less is a pinch on a
+        sliver; flat objects below ``floor + grip`` are declined).
+    Traced:
+      bias_height: awkwardness cost of grasping one finger depth higher (favours low grasps on ties).
+    """
+    reflex: ReflexConfig = ReflexConfig()
+    n_slices: int = dataclasses.field(default=3, metadata=dict(static=True))
+    floor: float = dataclasses.field(default=0.5, metadata=dict(static=True))
+    grip: float = dataclasses.field(default=1.0, metadata=dict(static=True))
+    bias_height: Any = 0.2
+
+    def __post_init__(self):
+        if self.n_slices < 1 or not self.floor >= 0 or not self.grip > 0:
+            raise ValueError("n_slices >= 1, floor >= 0 and grip > 0 are required")
+
+    @property
+    def finger_depth(self) -> float:
+        """How far the fingers reach below the palm, cm (``reflex.hand.finger_depth``)."""
+        return float(getattr(getattr(self.reflex, "hand", None), "finger_depth", FINGER_DEPTH))
+
+    @property
+    def levels(self) -> tuple[float, ...]:
+        """The slices' grasp heights ``z_s``, cm."""
+        return tuple(self.floor + s * self.finger_depth / 2 for s in range(self.n_slices))
+
+    def replace(self, **changes) -> "HeightConfig":
+        return dataclasses.replace(self, **changes)
+
+
+jax.tree_util.register_dataclass(
+    HeightConfig,
+    data_fields=["reflex", "bias_height"],
+    meta_fields=[f.name for f in dataclasses.fields(HeightConfig) if f.metadata.get("static")],
+)
+
+
+def _neighbourhood(x, reduce, fill):
+    """``reduce`` (``jnp.maximum`` / ``jnp.minimum``) over each square's 3 x 3 neighbourhood of
+    ``x [H, W, *lanes]`` (squares beyond the edge: ``fill``), as shifted slices."""
+    h, w = x.shape[:2]
+    xp = jnp.pad(x, [(1, 1), (1, 1)] + [(0, 0)] * (x.ndim - 2), constant_values=fill)
+    rows = functools.reduce(reduce, [xp[s:s + h] for s in range(3)])
+    return functools.reduce(reduce, [rows[:, s:s + w] for s in range(3)])
+
+
+def _levels_around(height):
+    """``(h, lo, hi, known)``: the height map with unknown squares at 0, its 3 x 3 min and max over
+    known squares, and the known mask; all ``[H, W, *lanes]``."""
+    known = jnp.isfinite(height)
+    h = jnp.where(known, height, 0.0)
+    lo = _neighbourhood(jnp.where(known, h, jnp.inf), jnp.minimum, jnp.inf)
+    hi = _neighbourhood(jnp.where(known, h, -jnp.inf), jnp.maximum, -jnp.inf)
+    lo, hi = jnp.minimum(jnp.where(jnp.isfinite(lo), lo, h), h), jnp.maximum(jnp.where(jnp.isfinite(hi), hi, h), h)
+    return h, lo, hi, known
+
+
+def _above(h, lo, hi, z):
+    span = hi - lo
+    ok = span > 1e-6
+    part = jnp.where(ok, (h - lo) / jnp.where(ok, span, 1.0), 0.0)
+    return jnp.where(z < lo, 1.0, jnp.where(z >= hi, 0.0, jnp.clip(part, 0.0, 1.0)))
+
+
+def occupancy(height, z: float) -> jnp.ndarray:
+    """The proportion of each square above height ``z`` (the module docstring's two-level model).
+
+    Args:
+      height: ``[H, W, *lanes]`` mean surface heights, cm (non-finite: unknown, gives 0).
+      z: cm.
+    Returns:
+      ``[H, W, *lanes]`` in [0, 1], a darkness-like sheet.
+    """
+    h, lo, hi, known = _levels_around(jnp.asarray(height, jnp.float32))
+    return jnp.where(known, _above(h, lo, hi, z), 0.0)
+
+
+def height_slices(height, config: HeightConfig = HeightConfig()):
+    """The slices' two sheets, ``(grip, obstacle)``, each a tuple of ``n_slices`` maps
+    ``[H, W, *lanes]``. Unknown squares hold nothing to grip and are an obstacle."""
+    h, lo, hi, known = _levels_around(jnp.asarray(height, jnp.float32))
+    grip = tuple(jnp.where(known, _above(h, lo, hi, z + config.grip), 0.0) for z in config.levels)
+    obstacle = tuple(jnp.where(known, _above(h, lo, hi, z), 1.0) for z in config.levels)
+    return grip, obstacle
+
+
+def clear(sheets, command, config: ReflexConfig) -> jnp.ndarray:
+    """The veto in 3-D: the hand of ``command`` is sound on ``sheets = (grip, obstacle)`` ``[H, W]``:
+    fingers and palm off the obstacle sheet and the slot holding the grip sheet. Since grip <= obstacle
+    square by square, that is ``tectum.hand.clear`` on both sheets."""
+    grip, obstacle = sheets
+    return footprint_clear(grip, command, config) & footprint_clear(obstacle, command, config)
+
+
+class HeightSheets(NamedTuple):
+    """The height reflex's intermediate maps, for plots: ``grip``, ``obstacle``, ``c``: ``[S, ...]``
+    (``c`` is ``[S, K, H, W]``); ``slice_weight`` ``[S]``; ``command``."""
+    grip: jnp.ndarray
+    obstacle: jnp.ndarray
+    c: jnp.ndarray
+    slice_weight: jnp.ndarray
+    command: HeightCommand
+
+
+def _stages(height, config: HeightConfig):
+    """The reflex on height maps ``[H, W, L]``: ``(sheets, command)``; slices become lanes
+    ``[H, W, S * L]`` (slice-major) for the detectors, concurrence and selection."""
+    rc = config.reflex
+    n, s = height.shape[-1], config.n_slices
+    with jax.named_scope("height_slices"):
+        grip, obstacle = height_slices(height, config)
+        grip_l, obstacle_l = jnp.concatenate(grip, -1), jnp.concatenate(obstacle, -1)
+    with jax.named_scope("detectors"):
+        a, b = orient_maps(grip_l, rc, inhibit=obstacle_l)
+    with jax.named_scope("concurrence"):
+        c, o_left, o_right = orient_finger_room(a, b, rc)
+    with jax.named_scope("select"):
+        regions, _, membership, strength = orient_select(c, rc)
+    with jax.named_scope("select_height"):
+        levels = jnp.asarray(config.levels, jnp.float32)
+        bias = jnp.exp(-config.bias_height * (levels - levels[0]) / config.finger_depth)[:, None]
+        top = jnp.max(functools.reduce(jnp.maximum, regions), axis=(0, 1)).reshape(s, n) * bias
+        scale = rc.temperature * jnp.max(top, 0) + 1e-12
+        weight = jax.nn.softmax(top / scale, axis=0)  # [S, L]
+
+        def mix(x):  # [H, W, S * L] -> [H, W, L], weighted over slices
+            return jnp.sum(x.reshape(x.shape[:2] + (s, n)) * weight, axis=2)
+
+        region = tuple(mix(ck * mk) for ck, mk in zip(c, membership))
+        o_left, o_right = tuple(map(mix, o_left)), tuple(map(mix, o_right))
+        sheets = (mix(grip_l), mix(obstacle_l))
+        strength = jnp.sum(strength.reshape(s, n) * weight, 0)
+    with jax.named_scope("motor_command"):
+        cmd = command_from_openings(sheets, region, o_left, o_right, (1.0,) * len(c), strength, rc, clear=clear)
+    z = jnp.sum(weight * levels[:, None], 0)
+    valid = cmd.valid & (strength > rc.min_strength)
+    command = HeightCommand(cmd.x, cmd.y, cmd.theta, cmd.width, z, strength, valid)
+    return (grip, obstacle, c, weight), command
+
+
+def _command_lanes(height, config):
+    return _stages(height, config)[1]
+
+
+@jax.jit
+def _reflex_height(height, config):
+    return over_lanes(_command_lanes, height, config, lanes_per_sheet=config.n_slices)
+
+
+def _check(height) -> jnp.ndarray:
+    if not hasattr(height, "shape") or not hasattr(height, "dtype"):
+        height = jnp.asarray(height)
+    if height.ndim < 2 or height.shape[-1] < 1 or height.shape[-2] < 1:
+        raise ValueError(f"a height map is an array (..., H, W) with H, W >= 1; got shape {tuple(height.shape)}")
+    if not (jnp.issubdtype(height.dtype, jnp.floating) or jnp.issubdtype(height.dtype, jnp.integer)):
+        raise TypeError(f"a height map holds heights in cm (numbers); got dtype {height.dtype}")
+    return jnp.asarray(height, jnp.float32)
+
+
+def _config(config) -> HeightConfig:
+    if isinstance(config, ReflexConfig):
+        return HeightConfig(reflex=config)
+    if not isinstance(config, HeightConfig):
+        raise TypeError(f"config is a HeightConfig or a ReflexConfig, got {type(config).__name__}")
+    return config
+
+
+def reflex_height(height_map, config: HeightConfig | ReflexConfig = HeightConfig()) -> HeightCommand:
+    """The grasp reflex on a height map: one command, with its grasp height, per map.
+
+    A sibling of ``tectum.reflex`` (which keeps the darkness retina and ``GraspCommand``); the module
+    docstring says how heights are read.
+
+    Args:
+      height_map: ``(..., H, W)`` mean surface height of each square above the table, cm (= retina
+        units); non-finite squares are unknown.
+      config: ``HeightConfig`` (a ``ReflexConfig`` is taken with the default slices).
+    Returns:
+      ``HeightCommand`` with the map's leading shape: ``x, y, theta, width`` as ``GraspCommand``'s, and
+      ``z``, the fingertips' height when the fingers close (cm). ``valid`` is False where nothing is
+      graspable (flat objects too low to hold from above included). Differentiable in the height map;
+      ``jax.jit``-compiled.
+    Raises:
+      ValueError, TypeError: at trace time, for a map of the wrong rank or dtype, or a wrong config.
+    """
+    return _reflex_height(_check(height_map), _config(config))
+
+
+@jax.jit
+def _height_sheets(height, config):
+    def one(hm):
+        (grip, obstacle, c, weight), cmd = _stages(hm[..., None], config)
+        squeeze = lambda t: jnp.stack(t)[..., 0]
+        return HeightSheets(squeeze(grip), squeeze(obstacle),
+                            jnp.stack(c).transpose(3, 0, 1, 2),
+                            weight[:, 0], jax.tree_util.tree_map(lambda v: v[0], cmd))
+    batch = height.shape[:-2]
+    out = jax.vmap(one)(height.reshape((-1,) + height.shape[-2:]))
+    return jax.tree_util.tree_map(lambda v: v.reshape(batch + v.shape[1:]), out)
+
+
+def height_sheets(height_map, config: HeightConfig | ReflexConfig = HeightConfig()) -> HeightSheets:
+    """The slices' sheets, class c firing per slice, the slice weights and the command (for plots)."""
+    return _height_sheets(_check(height_map), _config(config))

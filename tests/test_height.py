@@ -1,0 +1,182 @@
+"""The reflex on height maps: occupancy, agreement with the darkness reflex on standing prisms, symmetries,
+stacked and flat objects, unknown squares, gradients, bad input."""
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import tectum
+from tectum import height
+from tectum.hand import rect_polygon
+from tectum.raster import rasterise
+from tectum.sim import heights, scenes
+
+CFG = tectum.HeightConfig()
+# "The darkness reflex's command": the same grasp, up to float32 sums in another order and the few
+# squares where the two-level reading of a height map is not the exact silhouette (two objects' edges
+# in one 3 x 3 neighbourhood, corners).
+SAME_POS, SAME_ANG, SAME_WIDTH = 0.5, math.radians(3.0), 0.25
+
+
+def _angle_diff(a, b):
+    return (a - b + math.pi) % (2 * math.pi) - math.pi
+
+
+def _rows(cmd):
+    return np.stack([np.asarray(cmd.x), np.asarray(cmd.y), np.asarray(cmd.theta), np.asarray(cmd.width)], -1)
+
+
+def _same(d, h):
+    """``[n]`` bool: the same validity, and the same (x, y, theta, width) where valid."""
+    a, b = _rows(d), _rows(h)
+    close = ((np.hypot(a[:, 0] - b[:, 0], a[:, 1] - b[:, 1]) < SAME_POS)
+             & (np.abs(_angle_diff(a[:, 2], b[:, 2])) < SAME_ANG) & (np.abs(a[:, 3] - b[:, 3]) < SAME_WIDTH))
+    dv, hv = np.asarray(d.valid), np.asarray(h.valid)
+    return (dv == hv) & (close | ~dv)
+
+
+def _near_interior(dark):
+    """Squares whose 3 x 3 neighbourhood holds a square the object covers whole (the two-level model
+    is exact there; elsewhere, at corners, it reads the highest partial neighbour as the top)."""
+    full = np.pad(dark > 1 - 1e-6, 1)
+    return np.any([full[i:i + dark.shape[0], j:j + dark.shape[1]] for i in range(3) for j in range(3)], 0)
+
+
+def _check_silhouette(occ, dark, atol=1e-4):
+    near = _near_interior(dark)
+    np.testing.assert_allclose(occ[near], dark[near], atol=atol)
+    assert np.abs(occ - dark).sum() < 0.5  # squares of area, over the whole sheet
+
+
+def test_occupancy_of_a_standing_prism_is_its_silhouette():
+    bar = rect_polygon(0.7, (20.3, 18.9), (0.0, 12.0, -1.3, 1.3))
+    hm = heights.height_map([heights.Body(bar, 0.0, 6.0)])
+    dark = rasterise([bar])
+    for z in (0.0, 0.5, 5.9):
+        _check_silhouette(np.asarray(height.occupancy(hm, z)), dark)
+    assert float(jnp.max(height.occupancy(hm, 6.0))) == 0.0
+
+
+def test_occupancy_of_a_stacked_block_above_its_support_is_its_silhouette():
+    for s in heights.generate_heights("stacked", 4, seed=5):
+        base, top = s.bodies
+        z = 0.5 * (base.top + top.top)
+        # The top's edge squares read the support's top as their low level, except where the support's
+        # own edge (0.5 cm or more away) enters their neighbourhood.
+        _check_silhouette(np.asarray(height.occupancy(s.height, z)), rasterise([top.polygon]), atol=0.05)
+
+
+def _standing_prisms(seed):
+    """The single graspable families and two-/three-object scenes, every object 4-10 cm tall."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for fam in tuple(scenes.GRASPABLE) + ("two", "three"):
+        for sc in scenes.generate(fam, 6, seed=seed):
+            bodies = [heights.Body(p, 0.0, rng.uniform(4.0, 10.0)) for p in sc.polygons]
+            out.append((sc.retina, heights.height_map(bodies)))
+    return out
+
+
+def test_height_reflex_gives_the_darkness_command_on_standing_prisms():
+    pairs = _standing_prisms(seed=21)
+    r = np.stack([p[0] for p in pairs]).astype(np.float32)
+    hm = np.stack([p[1] for p in pairs])
+    d, h = tectum.reflex(r), tectum.reflex_height(hm)
+    same = _same(d, h)
+    assert same.mean() >= 0.98, f"{same.sum()} of {len(same)}"
+    assert np.all(np.asarray(h.z)[np.asarray(h.valid)] == pytest.approx(CFG.levels[0], abs=1e-3))
+
+
+def _rotate(c, n):
+    return n - c[1], c[0], c[2] + math.pi / 2
+
+
+def _equivariant(transform, maps):
+    ok = []
+    for hm in maps:
+        pose0 = (50.0, 25.0, math.pi)
+        h1, pose1, expect = transform(hm, pose0)
+        c0 = tectum.reflex_height(hm, CFG.replace(reflex=CFG.reflex.replace(start_pose=pose0)))
+        c1 = tectum.reflex_height(h1, CFG.replace(reflex=CFG.reflex.replace(start_pose=pose1)))
+        want = expect((float(c0.x), float(c0.y), float(c0.theta)))
+        got = (float(c1.x), float(c1.y), float(c1.theta))
+        ok.append(bool(c0.valid) == bool(c1.valid) and (not bool(c0.valid) or (
+            abs(want[0] - got[0]) < 0.05 and abs(want[1] - got[1]) < 0.05
+            and abs(_angle_diff(want[2], got[2])) < math.radians(0.5) and abs(float(c0.z - c1.z)) < 1e-3)))
+    return float(np.mean(ok))
+
+
+def _height_maps(seed):
+    return [s.height for f in ("stacked", "mixed", "prisms") for s in heights.generate_heights(f, 5, seed=seed)]
+
+
+def test_command_follows_quarter_turns():
+    def turn(hm, pose):
+        return np.rot90(hm, -1).copy(), _rotate(pose, 50), lambda c: _rotate(c, 50)
+    assert _equivariant(turn, _height_maps(31)) >= 0.97
+
+
+def test_command_follows_shifts():
+    def shift(hm, pose, di=3, dj=-4):
+        return np.roll(hm, (di, dj), axis=(0, 1)), (pose[0] + dj, pose[1] + di, pose[2]), \
+            lambda c: (c[0] + dj, c[1] + di, c[2])
+    assert _equivariant(shift, _height_maps(32)) >= 0.97
+
+
+def test_stacked_blocks_are_grasped_by_the_top_above_the_support():
+    sc = heights.generate_heights("stacked", 8, seed=41)
+    h = tectum.reflex_height(np.stack([s.height for s in sc]))
+    d = tectum.reflex(np.stack([s.retina for s in sc]).astype(np.float32))
+    assert not np.any(np.asarray(d.valid))  # the silhouette is the wide base: nothing to hold
+    for k, s in enumerate(sc):
+        cmd = jax.tree_util.tree_map(lambda v: v[k], h)
+        base, top = s.bodies
+        assert bool(cmd.valid) and base.top <= float(cmd.z) <= top.top - CFG.grip
+        assert heights.sound(s, cmd)
+
+
+def test_flat_objects_are_declined():
+    sc = heights.generate_heights("flat", 12, seed=42)
+    h = tectum.reflex_height(np.stack([s.height for s in sc]))
+    d = tectum.reflex(np.stack([s.retina for s in sc]).astype(np.float32))
+    assert not np.any(np.asarray(h.valid))
+    assert np.mean(np.asarray(d.valid)) > 0.9  # their silhouettes look graspable
+
+
+def test_unknown_squares_are_not_touched():
+    """A bar whose right flank is unknown (NaN, a camera's missing pixels) is not grasped: every grasp
+    of it puts a finger there. Unknown is not empty."""
+    bar = rect_polygon(math.pi / 2, (25.0, 15.0), (0.0, 14.0, -1.25, 1.25))
+    hm = heights.height_map([heights.Body(bar, 0.0, 5.0)])
+    assert bool(tectum.reflex_height(hm).valid)
+    blind = hm.copy()
+    blind[:, 27:30] = np.nan
+    assert not bool(tectum.reflex_height(blind).valid)
+
+
+def test_gradient_wrt_height_map_is_finite():
+    sc = heights.generate_heights("stacked", 1, seed=43)[0]
+    g = jax.grad(lambda x: tectum.reflex_height(x).x + tectum.reflex_height(x).z)(jnp.asarray(sc.height))
+    assert g.shape == sc.height.shape and bool(jnp.all(jnp.isfinite(g)))
+    assert float(jnp.abs(g).sum()) > 0
+
+
+def test_batch_equals_single_maps():
+    maps = np.stack([s.height for s in heights.generate_heights("mixed", 3, seed=44)])
+    batch = tectum.reflex_height(maps.reshape(3, 1, 50, 50))
+    assert batch.z.shape == (3, 1)
+    for k in range(3):
+        one = tectum.reflex_height(maps[k])
+        assert float(batch.x[k, 0]) == pytest.approx(float(one.x), abs=1e-3)
+        assert float(batch.z[k, 0]) == pytest.approx(float(one.z), abs=1e-4)
+
+
+def test_bad_input_raises():
+    with pytest.raises(ValueError):
+        tectum.reflex_height(np.zeros(5))
+    with pytest.raises(TypeError):
+        tectum.reflex_height(np.zeros((4, 4), bool))
+    with pytest.raises(TypeError):
+        tectum.reflex_height(np.zeros((4, 4)), config="no")
