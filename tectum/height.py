@@ -20,7 +20,7 @@ Height slices (our choice, where the issue leaves it open): ``n_slices`` static 
 apart, so whatever an object rests on, some slice puts the fingertips at most 2 cm above its support,
 leaving at least half the finger on the object above; three slices reach supports up to 4.5 cm high
 while keeping the cost near three darkness reflexes (the issue's budget). At each slice two
-darkness-like sheets, read by the SAME kernels (``tectum.detectors.orient_maps``):
+darkness-like sheets, read by the SAME kernels (``tectum.detectors.tap_program``, ``tongue_and_bound``):
 
   grip     ``occupancy(h, z_s + grip)``: object reaching at least ``grip`` (1 cm) above the fingertips,
            read by the excitatory fields (class a's slot, class b's inward side): something to hold;
@@ -28,7 +28,7 @@ darkness-like sheets, read by the SAME kernels (``tectum.detectors.orient_maps``
            (class a's finger flanks and palm row, class b's finger row): where a finger or the palm
            goes down, nothing may stand taller than the fingers' lowest point.
 
-Then the darkness reflex's concurrence (``orient_finger_room``) and selection (``orient_select``) run
+Then the darkness reflex's concurrence and selection (their lane forms, ``tectum._lanes``) run
 on every slice at once (slices are lanes). Across slices, a second soft winner-take-all with the same
 tempered softmax picks the grasp height: slice ``s`` competes with its strongest region's pooled firing,
 biased by ``exp(-bias_height * (z_s - z_0) / finger_depth)``: an awkwardness bias, as the paper's for
@@ -56,18 +56,15 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from tectum.concurrence import orient_finger_room
+from tectum._lanes import command_from_openings, orient_finger_room, orient_select
+from tectum._numerics import padded, shifted_sum
 from tectum.config import ReflexConfig
-from tectum.detectors import orient_maps
+from tectum.detectors import fire, kernel_radius, tap_program
 from tectum.hand import clear as footprint_clear
-from tectum.motor import command_from_openings
 from tectum.reflex import over_lanes
-from tectum.select import orient_select
 
-__all__ = ["HeightConfig", "HeightCommand", "HeightSheets", "occupancy", "height_slices", "reflex_height",
-           "height_sheets", "FINGER_DEPTH"]
-
-FINGER_DEPTH = 4.0  # cm: the sim's fingers; used only while ``ReflexConfig.hand`` has no finger_depth
+__all__ = ["HeightConfig", "HeightCommand", "HeightSheets", "occupancy", "height_slices", "tongue_and_bound",
+           "clear", "reflex_height", "height_sheets"]
 
 
 class HeightCommand(NamedTuple):
@@ -108,7 +105,7 @@ class HeightConfig:
     @property
     def finger_depth(self) -> float:
         """How far the fingers reach below the palm, cm (``reflex.hand.finger_depth``)."""
-        return float(getattr(getattr(self.reflex, "hand", None), "finger_depth", FINGER_DEPTH))
+        return float(self.reflex.hand.finger_depth)
 
     @property
     def levels(self) -> tuple[float, ...]:
@@ -175,6 +172,26 @@ def height_slices(height, config: HeightConfig = HeightConfig()):
     return grip, obstacle
 
 
+_EXCITATORY = (0, 2)  # fields of ``tap_program``'s rows: a exc., a inh., b exc., b inh.
+
+
+def tongue_and_bound(grip, obstacle, config: ReflexConfig):
+    """Class a and b firing with the darkness reflex's kernels (``tectum.detectors``), the excitatory
+    fields reading ``grip`` and the inhibitory ones ``obstacle`` (``[H, W, *lanes]`` each): two tuples
+    of ``n_orient`` maps ``[H, W, *lanes]``. Each unique kernel is applied only to the sheets that its
+    fields read."""
+    taps, index = tap_program(config)
+    r = kernel_radius(config)
+    sheets = (padded(grip, r), padded(obstacle, r))
+    reads = [[(u, 0 if f in _EXCITATORY else 1) for f, u in enumerate(row)] for row in index]
+    sums = {}
+    for u, s in (key for row in reads for key in row):
+        if (u, s) not in sums:
+            sums[u, s] = shifted_sum(sheets[s], taps[u], grip.shape[:2])
+    a, b = zip(*(fire(*(sums[key] for key in row), config) for row in reads))
+    return jax.lax.optimization_barrier((tuple(a), tuple(b)))
+
+
 def clear(sheets, command, config: ReflexConfig) -> jnp.ndarray:
     """The veto in 3-D: the hand of ``command`` is sound on ``sheets = (grip, obstacle)`` ``[H, W]``:
     fingers and palm off the obstacle sheet and the slot holding the grip sheet. Since grip <= obstacle
@@ -202,7 +219,7 @@ def _stages(height, config: HeightConfig):
         grip, obstacle = height_slices(height, config)
         grip_l, obstacle_l = jnp.concatenate(grip, -1), jnp.concatenate(obstacle, -1)
     with jax.named_scope("detectors"):
-        a, b = orient_maps(grip_l, rc, inhibit=obstacle_l)
+        a, b = tongue_and_bound(grip_l, obstacle_l, rc)
     with jax.named_scope("concurrence"):
         c, o_left, o_right = orient_finger_room(a, b, rc)
     with jax.named_scope("select"):
@@ -222,7 +239,7 @@ def _stages(height, config: HeightConfig):
         sheets = (mix(grip_l), mix(obstacle_l))
         strength = jnp.sum(strength.reshape(s, n) * weight, 0)
     with jax.named_scope("motor_command"):
-        cmd = command_from_openings(sheets, region, o_left, o_right, (1.0,) * len(c), strength, rc, clear=clear)
+        cmd = command_from_openings(sheets, region, o_left, o_right, (1.0,) * len(c), strength, rc, clear)
     z = jnp.sum(weight * levels[:, None], 0)
     valid = cmd.valid & (strength > rc.min_strength)
     command = HeightCommand(cmd.x, cmd.y, cmd.theta, cmd.width, z, strength, valid)
