@@ -109,6 +109,7 @@ class TrialConfig:
     steps_lift: int = 80  # 0.32 s: 10 cm at 31 cm/s, slow enough that the grip is quasi-static
     steps_hold: int = 30  # 0.12 s: a slipping object shows it
     map_batch: int = 32  # trials per vmap chunk; whole chunks only (module docstring: the deadlock)
+    supports: int = 0  # object slots (1 .. supports) that may rest on the slot before them (sim.world: stacks)
 
     def __post_init__(self):
         if not isinstance(self.hand, Hand):
@@ -118,8 +119,9 @@ class TrialConfig:
             if f.name == "hand":
                 continue
             if f.type in ("int", int):
-                if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-                    raise ValueError(f"TrialConfig.{f.name} is a count >= 1, got {v!r}")
+                least = 0 if f.name in _MAY_BE_ZERO else 1
+                if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < least:
+                    raise ValueError(f"TrialConfig.{f.name} is a count >= {least}, got {v!r}")
                 continue
             if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not math.isfinite(v):
                 raise ValueError(f"TrialConfig.{f.name} must be a finite number, got {v!r}")
@@ -150,7 +152,7 @@ class TrialConfig:
 
 
 _MAY_BE_ZERO = ("object_friction", "table_friction", "finger_friction", "palm_damping", "finger_damping",
-                 "start_clearance", "tip_clearance", "min_gap", "blocked_margin")
+                 "start_clearance", "tip_clearance", "min_gap", "blocked_margin", "supports")
 
 
 class TrialResult(NamedTuple):
@@ -182,8 +184,40 @@ class TrialResult(NamedTuple):
 
 # --- inputs -----------------------------------------------------------------------------------------
 
-def _check_objects(objects, cfg):
-    """Validated polygons per trial, or ``ValueError`` naming the trial."""
+def _inside(outer, points):
+    """Every point of ``points [m, 2]`` inside (or on) the simple polygon ``outer`` (winding number)."""
+    a, b = outer, np.roll(outer, -1, 0)
+    ang = np.arctan2(np.cross(a[None] - points[:, None], b[None] - points[:, None]),
+                     np.einsum("pkd,pkd->pk", a[None] - points[:, None], b[None] - points[:, None]))
+    return bool(np.all(np.abs(ang.sum(1)) > np.pi))
+
+
+def _check_levels(levels, objects, cfg):
+    """Validated ``(base, top)`` cm per object per trial (default ``(0, cfg.height)``); a body with
+    ``base > 0`` must rest on the object before it (its top at that base, its polygon inside that
+    one) within the config's ``supports``."""
+    if levels is None:
+        return None
+    if len(levels) != len(objects):
+        raise ValueError(f"{len(levels)} entries of levels for {len(objects)} trials")
+    out = []
+    for n, (lv, polys) in enumerate(zip(levels, objects)):
+        lv = np.asarray(lv, np.float64).reshape(-1, 2)
+        if len(lv) != len(polys):
+            raise ValueError(f"trial {n}: {len(lv)} levels for {len(polys)} objects")
+        if not np.all(np.isfinite(lv)) or np.any(lv[:, 0] < 0) or np.any(lv[:, 1] <= lv[:, 0]):
+            raise ValueError(f"trial {n}: levels are (base, top) with 0 <= base < top, got {lv.tolist()}")
+        for i in np.flatnonzero(lv[:, 0] > 0):
+            if not (1 <= i <= cfg.supports and abs(lv[i - 1, 1] - lv[i, 0]) < 1e-6 and _inside(polys[i - 1], polys[i])):
+                raise ValueError(f"trial {n}: object {i} starts {lv[i, 0]:.3g} cm up but does not rest on object "
+                                 f"{i - 1} (its top there, its polygon inside; config.supports={cfg.supports})")
+        out.append(lv)
+    return out
+
+
+def _check_objects(objects, cfg, stacked=None):
+    """Validated polygons per trial, or ``ValueError`` naming the trial. ``stacked(n, i, j)``: objects
+    ``i`` and ``j`` of trial ``n`` may overlap (one rests on the other)."""
     if isinstance(objects, np.ndarray) or not hasattr(objects, "__len__"):
         raise TypeError("objects is a sequence with one entry per trial: a list of polygons [m, 2] (cm)")
     if len(objects) == 0:
@@ -207,17 +241,24 @@ def _check_objects(objects, cfg):
                                  f"{abs(polygon_area(p)):.3g} cm^2: below the {MIN_OBJECT_SIZE} cm / "
                                  f"{MIN_OBJECT_AREA} cm^2 the simulated world resolves")
         for i, p in enumerate(polys):
-            for q in polys[i + 1:]:
-                if polygon_distance(p, q) <= 0:
+            for j, q in enumerate(polys[i + 1:], i + 1):
+                if polygon_distance(p, q) <= 0 and not (stacked is not None and stacked(n, i, j)):
                     raise ValueError(f"trial {n}: objects overlap")
         checked.append(polys)
     return checked
 
 
 def _commands(commands, n, cfg):
-    """``(cmd [n, 4] float64, attempted [n] bool)``: attempted rows are valid (for a ``GraspCommand``),
-    finite and ``0 < width <= max_opening``."""
+    """``(cmd [n, 4] float64, attempted [n] bool, z [n] or None)``: attempted rows are valid (for a
+    ``GraspCommand``), finite and ``0 < width <= max_opening``; ``z``, the fingertips' grasp height
+    (cm), from a ``tectum.HeightCommand`` or a fifth column, finite and >= 0 where attempted."""
     valid = np.ones(n, bool)
+    z = None
+    if hasattr(commands, "z"):
+        z = np.asarray(commands.z, np.float64).reshape(-1)
+    elif not hasattr(commands, "theta") and np.ndim(commands) == 2 and np.shape(commands)[1] == 5:
+        commands = np.asarray(commands, np.float64)
+        commands, z = commands[:, :4], commands[:, 4]
     if hasattr(commands, "theta"):
         if hasattr(commands, "valid"):
             v = np.asarray(commands.valid, bool).reshape(-1)
@@ -232,26 +273,32 @@ def _commands(commands, n, cfg):
     if cmd.shape != (n, 4):
         raise ValueError(f"commands must be [{n}, 4] (x, y, theta, width), got {cmd.shape}")
     ok = valid & np.all(np.isfinite(cmd), 1) & (cmd[:, 3] > 0) & (cmd[:, 3] <= cfg.max_opening + 1e-6)
-    return cmd, ok
+    if z is not None:
+        if z.shape != (n,):
+            raise ValueError(f"{z.shape[0]} grasp heights for {n} trials")
+        ok &= np.isfinite(z) & (z >= 0)
+    return cmd, ok, z
 
 
-def _z_start(cfg):
-    return cfg.height + cfg.start_clearance
+def _z_start(cfg, top=None):
+    """Fingertip height (cm) where the hand starts: ``start_clearance`` above the tallest top."""
+    return (cfg.height if top is None else top) + cfg.start_clearance
 
 
-def _initial_qpos(model, cmd, cfg):
+def _initial_qpos(model, cmd, cfg, z_start):
     """``[nq]``: the hand at the command above the objects, objects where the model put them."""
     q = model.qpos0.copy()
     x, y, theta, width = cmd
-    q[:6] = [x * world.CM, y * world.CM, _z_start(cfg) * world.CM, theta, width / 2 * world.CM,
+    q[:6] = [x * world.CM, y * world.CM, z_start * world.CM, theta, width / 2 * world.CM,
              width / 2 * world.CM]
     return q
 
 
-def _controls(cmd, cfg):
-    """``[n_steps, 6]`` servo targets (SI): descend, settle, close, lift, hold."""
+def _controls(cmd, cfg, z_start, z_grip=None):
+    """``[n_steps, 6]`` servo targets (SI): descend (to fingertips at ``z_grip``, default
+    ``tip_clearance``, never below it), settle, close, lift, hold."""
     x, y, theta, width = cmd
-    z0, z1 = _z_start(cfg), cfg.tip_clearance
+    z0, z1 = z_start, cfg.tip_clearance if z_grip is None else max(float(z_grip), cfg.tip_clearance)
     z = np.concatenate([np.linspace(z0, z1, cfg.steps_descend), np.full(cfg.steps_settle + cfg.steps_close, z1),
                         np.linspace(z1, z1 + cfg.lift_height, cfg.steps_lift), np.full(cfg.steps_hold, z1 + cfg.lift_height)])
     open_steps = cfg.steps_descend + cfg.steps_settle
@@ -264,15 +311,16 @@ def _controls(cmd, cfg):
 
 def _build_one(job):
     """The model of one trial, its objects' boxes cut along the grip angle ``theta``."""
-    polys, cfg, theta = job
-    m = world.build(polys, cfg, theta)
+    polys, cfg, theta, levels = job
+    m = world.build(polys, cfg, theta, levels)
     m.geom_sameframe[:] = 0  # keep this trace-time flag equal across scenes; it only saves work
     return m
 
 
-def _build(objects, thetas, cfg, workers=1):
+def _build(objects, thetas, cfg, workers=1, levels=None):
     """One model per trial; ``workers > 1`` builds them in that many spawned processes (~80 ms a scene)."""
-    jobs = [(polys, cfg, float(t)) for polys, t in zip(objects, thetas)]
+    levels = [None] * len(objects) if levels is None else levels
+    jobs = [(polys, cfg, float(t), lv) for polys, t, lv in zip(objects, thetas, levels)]
     if workers > 1 and len(jobs) > 8:
         import multiprocessing as mp
 
@@ -303,6 +351,7 @@ class TrialSetup(NamedTuple):
     qpos: np.ndarray
     ctrl: np.ndarray
     config: TrialConfig
+    grasp_z: np.ndarray | None = None  # [n] the fingertips' goal height (cm), from a command's z
 
 
 class RawTrials(NamedTuple):
@@ -319,7 +368,7 @@ class RawTrials(NamedTuple):
     z_close: np.ndarray
 
 
-def prepare(objects, commands, config: TrialConfig = TrialConfig(), workers: int = 1) -> TrialSetup:
+def prepare(objects, commands, config: TrialConfig = TrialConfig(), workers: int = 1, levels=None) -> TrialSetup:
     """Check a batch of trials and build what stepping needs.
 
     Args:
@@ -327,9 +376,14 @@ def prepare(objects, commands, config: TrialConfig = TrialConfig(), workers: int
         (retina units = cm on the table, at most ``config.max_objects``, not overlapping, on the
         table's patch).
       commands: ``[n, 4]`` rows ``(x, y, theta, width)`` (cm, radians) or a ``tectum.GraspCommand`` with
-        leaves ``[n]``: one command per trial.
+        leaves ``[n]``: one command per trial. With a grasp height (``[n, 5]`` rows ending in ``z``, or
+        a ``tectum.HeightCommand``) the fingertips descend to ``z`` cm (never below
+        ``tip_clearance``) instead of to ``tip_clearance``.
       config: ``TrialConfig``.
       workers: processes that build the models (1: in this process).
+      levels: per trial, ``(base, top)`` cm per object (default ``(0, config.height)`` each): prisms
+        of their own heights; an object with ``base > 0`` rests on the object before it (its polygon
+        inside that one's, ``config.supports`` >= its index). The hand starts above the tallest top.
     Returns:
       ``TrialSetup``; a declined command (``valid=False``), a non-finite one or one whose width is
       outside ``(0, max_opening]`` is not attempted: no model, never simulated.
@@ -338,15 +392,21 @@ def prepare(objects, commands, config: TrialConfig = TrialConfig(), workers: int
         too small objects, a command count that is not the trial count.
     """
     cfg = config
-    objects = _check_objects(objects, cfg)
-    cmd, attempted = _commands(commands, len(objects), cfg)
+    raw_levels = None if levels is None else [np.asarray(lv, np.float64).reshape(-1, 2) for lv in levels]
+    stacked = None if raw_levels is None else (lambda n, i, j: n < len(raw_levels) and j < len(raw_levels[n]) and raw_levels[n][j, 0] > 0)
+    objects = _check_objects(objects, cfg, stacked)
+    levels = _check_levels(levels, objects, cfg)
+    cmd, attempted, z = _commands(commands, len(objects), cfg)
     index = np.flatnonzero(attempted)
-    models = _build([objects[i] for i in index], cmd[index, 2], cfg, workers)
+    models = _build([objects[i] for i in index], cmd[index, 2], cfg, workers,
+                    None if levels is None else [levels[i] for i in index])
+    start = [_z_start(cfg, None if levels is None else levels[i][:, 1].max()) for i in index]
     nq = models[0].nq if models else 0
-    qpos = np.stack([_initial_qpos(m, cmd[i], cfg) for m, i in zip(models, index)]) if models else np.zeros((0, nq))
-    ctrl = (np.stack([_controls(cmd[i], cfg) for i in index]) if models
-            else np.zeros((0, cfg.n_steps, len(world.HAND_JOINTS))))
-    return TrialSetup(objects, cmd, attempted, index, models, qpos, ctrl, cfg)
+    qpos = (np.stack([_initial_qpos(m, cmd[i], cfg, z0) for m, i, z0 in zip(models, index, start)]) if models
+            else np.zeros((0, nq)))
+    ctrl = (np.stack([_controls(cmd[i], cfg, z0, None if z is None else z[i]) for i, z0 in zip(index, start)])
+            if models else np.zeros((0, cfg.n_steps, len(world.HAND_JOINTS))))
+    return TrialSetup(objects, cmd, attempted, index, models, qpos, ctrl, cfg, z)
 
 
 def run(setup: TrialSetup, engine: str = "mjx", threads: int = 2, devices=None, batch: int | None = None) -> RawTrials:
@@ -380,7 +440,8 @@ def outcome(setup: TrialSetup, raw: RawTrials) -> TrialResult:
     out = _not_attempted(setup)
     if m == 0:
         return out
-    res = _outcome([setup.objects[i] for i in setup.index], setup.qpos, *raw, cfg)
+    goal = None if setup.grasp_z is None else setup.grasp_z[setup.index]
+    res = _outcome([setup.objects[i] for i in setup.index], setup.qpos, *raw, cfg, goal)
     merged = {}
     for f in TrialResult._fields:
         full = np.array(getattr(out, f))
@@ -390,12 +451,13 @@ def outcome(setup: TrialSetup, raw: RawTrials) -> TrialResult:
 
 
 def grasp_trials(objects, commands, config: TrialConfig = TrialConfig(), engine: str = "mjx", *,
-                 threads: int = 2, devices=None, workers: int = 1, batch: int | None = None) -> TrialResult:
+                 threads: int = 2, devices=None, workers: int = 1, batch: int | None = None,
+                 levels=None) -> TrialResult:
     """Run one grasp trial per (objects, command): ``outcome(setup, run(setup, engine))`` with
     ``setup = prepare(objects, commands, config)``.
 
     Args:
-      objects, commands, config, workers: as ``prepare``.
+      objects, commands, config, workers, levels: as ``prepare``.
       engine, threads, devices, batch: as ``run``.
     Returns:
       ``TrialResult`` of numpy arrays ``[n]``.
@@ -405,7 +467,7 @@ def grasp_trials(objects, commands, config: TrialConfig = TrialConfig(), engine:
     """
     if engine not in ("mjx", "native"):
         raise ValueError(f"engine must be 'mjx' or 'native', got {engine!r}")
-    setup = prepare(objects, commands, config, workers)
+    setup = prepare(objects, commands, config, workers, levels)
     return outcome(setup, run(setup, engine, threads=threads, devices=devices, batch=batch))
 
 
@@ -591,7 +653,7 @@ def _run_native(models, qpos, ctrl, cfg, threads=2):
     return RawTrials(final[:, 1:1 + nq], finite & no_reset, np.zeros(len(models), bool), traj[:, close_at - 1, 1 + 2])
 
 
-def _outcome(objects, q0, q1, finite, overflow, z_close, cfg):
+def _outcome(objects, q0, q1, finite, overflow, z_close, cfg, goal=None):
     n_obj = np.array([len(o) for o in objects])
     slots = np.arange(cfg.max_objects)
     z_index = 6 + 7 * slots + 2
@@ -604,7 +666,8 @@ def _outcome(objects, q0, q1, finite, overflow, z_close, cfg):
     pose[:, :3] /= world.CM
     gap = (q1[:, 4] + q1[:, 5]) / world.CM
     stable = finite & ~overflow
-    blocked = z_close / world.CM > cfg.tip_clearance + cfg.blocked_margin
+    goal = cfg.tip_clearance if goal is None else np.maximum(goal, cfg.tip_clearance)
+    blocked = z_close / world.CM > goal + cfg.blocked_margin
     success = stable & (np.nan_to_num(lift, nan=-1.0) >= cfg.success_lift) & (gap > cfg.min_gap)
     return TrialResult(success=success, lift=lift, stable=stable, attempted=np.ones(len(held), bool), held=held,
                        object_pose=pose, gap=gap, blocked=blocked, overflow=overflow, finite=finite)

@@ -10,6 +10,12 @@ touch only the table: a rigid prism on a plane is carried by its base's hull, so
 support for a quarter of the contacts of box-on-plane. Mass and inertia are the exact prism's
 (``prism_inertia``), not the boxes'. Objects do not touch one another (they start ``CLEARANCE`` apart).
 
+Stacks (``TrialConfig.supports``, 0 by default): slot ``i`` (1 <= i <= supports) may rest on slot
+``i - 1``: its feet touch that slot's boxes through a contact bit of their own (``_support_bit``), so
+stacked bodies bear on each other while side-by-side ones still never touch. It adds 4 feet x
+``boxes_per_object`` sphere-box pairs per stacked slot, to every model of that config (topology is
+fixed), so it is off unless asked for. Each object may have its own base and top (``build(levels=)``).
+
 Padding. Every model has the same topology (``max_objects`` objects of ``boxes_per_object`` boxes):
 unused boxes sit 10 m below their body, unused objects rest 1 m off the table's patch, so one compiled
 MJX program serves every scene and only sizes, positions and inertias vary.
@@ -208,32 +214,45 @@ def _pieces(key, shape, max_boxes, n_feet, grip):
     return object_boxes(polygon, max_boxes, grip), feet(polygon, n_feet)
 
 
-def _add_object(spec, i, polygon, cfg, grip=None):
-    """Free body ``obj{i}`` at the polygon's centroid on the table; None parks a unit cube off-table."""
+def _support_bit(i):
+    """The contact bit by which slot ``i``'s feet touch slot ``i - 1``'s boxes (slots 1 .. cfg.supports)."""
+    return 8 << (i - 1)
+
+
+def _add_object(spec, i, polygon, cfg, grip=None, level=None):
+    """Free body ``obj{i}`` at the polygon's centroid, its prism from ``level = (base, top)`` cm above
+    the table (default ``(0, cfg.height)``); None parks a unit cube off-table. With ``cfg.supports``,
+    the feet of slot ``1 <= i <= cfg.supports`` also touch slot ``i - 1``'s boxes (a body resting on
+    the one before it), and that slot's boxes are touched by them."""
     if polygon is None:
-        polygon, grip = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float) + [-_PARK / CM * (i + 1), -_PARK / CM], None
+        polygon, grip, level = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float) + [-_PARK / CM * (i + 1), -_PARK / CM], None, None
+    base, top = (0.0, cfg.height) if level is None else (float(level[0]), float(level[1]))
+    tall = top - base
     polygon = np.ascontiguousarray(polygon, np.float64)
-    mass, c, inertia = prism_inertia(polygon, cfg.height, cfg.density)
-    body = spec.worldbody.add_body(name=f"obj{i}", pos=[c[0] * CM, c[1] * CM, 0.0])
+    mass, c, inertia = prism_inertia(polygon, tall, cfg.density)
+    body = spec.worldbody.add_body(name=f"obj{i}", pos=[c[0] * CM, c[1] * CM, base * CM])
     body.add_freejoint()
     body.explicitinertial = True
-    body.mass, body.ipos, body.fullinertia = mass, [0.0, 0.0, cfg.height * CM / 2], inertia
+    body.mass, body.ipos, body.fullinertia = mass, [0.0, 0.0, tall * CM / 2], inertia
+    supports = getattr(cfg, "supports", 0)
+    box_bits = (_OBJECT[0], _support_bit(i + 1)) if i + 1 <= supports else _OBJECT
+    foot_bits = (_FOOT[0] | _support_bit(i), _FOOT[1]) if 1 <= i <= supports else _FOOT
     grip = None if grip is None else round(float(grip) % math.pi, 6)  # strips are symmetric under a half turn
     boxes, support = _pieces(polygon.tobytes(), polygon.shape, cfg.boxes_per_object, cfg.feet, grip)
     for k in range(cfg.boxes_per_object):
         g = body.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, name=f"obj{i}_box{k}")
         if k < len(boxes):
             bx, by, ang, hu, hv = boxes[k]
-            g.pos = [(bx - c[0]) * CM, (by - c[1]) * CM, cfg.height * CM / 2]
-            g.quat, g.size = _quat_z(ang), [hu * CM, hv * CM, cfg.height * CM / 2]
+            g.pos = [(bx - c[0]) * CM, (by - c[1]) * CM, tall * CM / 2]
+            g.quat, g.size = _quat_z(ang), [hu * CM, hv * CM, tall * CM / 2]
         else:
             g.pos, g.size = [0.0, 0.0, -_PAD_DEPTH], [0.5 * CM] * 3
-        _contact(g, _OBJECT, cfg.object_friction)
+        _contact(g, box_bits, cfg.object_friction)
         g.mass = 0.0
     for k, (fx, fy) in enumerate(support):
         g = body.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, name=f"obj{i}_foot{k}",
                           pos=[(fx - c[0]) * CM, (fy - c[1]) * CM, _FOOT_RADIUS * CM], size=[_FOOT_RADIUS * CM, 0, 0])
-        _contact(g, _FOOT, cfg.table_friction)
+        _contact(g, foot_bits, cfg.table_friction)
         g.mass = 0.0
 
 
@@ -265,7 +284,7 @@ def _add_hand(spec, cfg):
             a.forcelimited, a.forcerange = True, [-cfg.press_force, cfg.press_force]
 
 
-def build(objects, cfg, grip: float | None = None) -> mujoco.MjModel:
+def build(objects, cfg, grip: float | None = None, levels=None) -> mujoco.MjModel:
     """Compile the world for one trial.
 
     Args:
@@ -273,6 +292,8 @@ def build(objects, cfg, grip: float | None = None) -> mujoco.MjModel:
       cfg: a ``sim.TrialConfig``.
       grip: the command's ``theta`` (radians): objects are sliced into strips parallel to the fingers
         where that costs little accuracy (``object_boxes``); None: the most accurate slabbing.
+      levels: per object ``(base, top)`` cm above the table (default: all ``(0, cfg.height)``); a body
+        with ``base > 0`` rests on the object before it (needs ``cfg.supports``).
     Returns:
       ``MjModel`` with the hand's six joints first (``HAND_JOINTS``), then one free joint per object
       slot; padded to ``cfg.max_objects`` objects of ``cfg.boxes_per_object`` boxes and ``cfg.feet``
@@ -288,5 +309,6 @@ def build(objects, cfg, grip: float | None = None) -> mujoco.MjModel:
     _contact(table, _TABLE, cfg.table_friction)
     _add_hand(spec, cfg)
     for i in range(cfg.max_objects):
-        _add_object(spec, i, objects[i] if i < len(objects) else None, cfg, grip)
+        _add_object(spec, i, objects[i] if i < len(objects) else None, cfg, grip,
+                    None if levels is None or i >= len(objects) else levels[i])
     return spec.compile()
