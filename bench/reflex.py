@@ -12,6 +12,11 @@ GFLOP/s and ``scenes_per_matmul_gflop`` (best scenes/s over matmul GFLOP/s: the 
 between machines). Scenes are ``sim.scenes`` families (loaded without MuJoCo) or, with
 ``--scenes synthetic``, rasterised random bars. ``--devices all`` shards each batch over
 every local device (``tectum.shard``). Writes JSON and a PNG plot beside it.
+
+The height reflex (``tectum.reflex_height``, issue 12) is timed beside it at every batch size, in the same
+run, on the same scenes as height maps (each scene's objects prisms of one height, 4-10 cm, drawn per
+scene): ``height_scenes_per_s`` and ``height_cost_ratio`` (darkness scenes/s over height scenes/s, per
+scene at that batch; the issue's target is at most 3 at batch). ``--no-height`` skips it.
 """
 from __future__ import annotations
 
@@ -109,6 +114,7 @@ def main(argv=None) -> dict:
     p.add_argument("--latency-calls", type=int, default=None)
     p.add_argument("--json", type=str, default=None, help="write results here (and a PNG beside it)")
     p.add_argument("--png", type=str, default=None)
+    p.add_argument("--no-height", action="store_true", help="do not time the height reflex beside it")
     args = p.parse_args(argv)
 
     if args.device:
@@ -141,6 +147,9 @@ def main(argv=None) -> dict:
     else:
         run = jax.jit(lambda x: tectum.reflex(x, cfg))
 
+    heights_pool = pool * np.random.default_rng(1).uniform(4.0, 10.0, (len(pool), 1, 1)).astype(np.float32)
+    run_height = jax.jit(lambda x: tectum.reflex_height(x, tectum.HeightConfig(reflex=cfg)))
+    height_per_s, height_compile_s = {}, {}
     scenes_per_s, compile_s, repeats, programs = {}, {}, {}, {}
     bar = Progress(len(batches) + 2, "bench.reflex")
     for bsz in batches:
@@ -156,7 +165,16 @@ def main(argv=None) -> dict:
         call()
         t, reps = _median_time(call, min_rep, min_s)
         scenes_per_s[bsz], repeats[bsz] = bsz / t, reps
-        bar.step(f"batch {bsz}: {bsz / t:,.0f} scenes/s")
+        if not args.no_height:
+            xh = jax.device_put(jnp.asarray(heights_pool[idx]))
+            t0 = time.perf_counter()
+            compiled_h = run_height.lower(xh).compile()
+            height_compile_s[bsz] = time.perf_counter() - t0
+            call_h = lambda: jax.block_until_ready(compiled_h(xh))
+            call_h()
+            th, _ = _median_time(call_h, min_rep, min_s)
+            height_per_s[bsz] = bsz / th
+        bar.step(f"batch {bsz}: {bsz / t:,.0f} scenes/s" + (f", height {bsz / th:,.0f}" if not args.no_height else ""))
 
     one = jax.device_put(jnp.asarray(pool[:1]))
     single = programs.get(1) or jax.jit(lambda x: tectum.reflex(x, cfg)).lower(one).compile()
@@ -213,6 +231,9 @@ def main(argv=None) -> dict:
         "versions": {"python": platform.python_version(), "jax": jax.__version__, "jaxlib": jaxlib.__version__,
                      "numpy": np.__version__},
         "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "height_scenes_per_s": {str(b): v for b, v in height_per_s.items()} or None,
+        "height_compile_s": {str(b): v for b, v in height_compile_s.items()} or None,
+        "height_cost_ratio": {str(b): scenes_per_s[b] / v for b, v in height_per_s.items()} or None,
     }
     _table(result)
     if args.json:
@@ -238,9 +259,11 @@ def _cpu_model() -> str:
 
 def _table(r: dict) -> None:
     print(f"\nbench.reflex on {r['device_kind']} ({r['platform']}), {r['scenes']}")
-    print(f"{'batch':>7} {'scenes/s':>12} {'compile s':>10}")
+    hs = r.get("height_scenes_per_s") or {}
+    print(f"{'batch':>7} {'scenes/s':>12} {'compile s':>10}" + (f" {'height/s':>10} {'cost x':>7}" if hs else ""))
     for b, v in r["scenes_per_s"].items():
-        print(f"{b:>7} {v:>12,.0f} {r['compile_s'][b]:>10.2f}")
+        extra = f" {hs[b]:>10,.0f} {r['height_cost_ratio'][b]:>7.2f}" if b in hs else ""
+        print(f"{b:>7} {v:>12,.0f} {r['compile_s'][b]:>10.2f}" + extra)
     ser = r["serial_scenes_per_s"]
     print(f"serial (tectum.serial.reflex): {ser:,.1f} scenes/s" if ser else "serial: not available")
     sp = r["speedup_vs_serial"]

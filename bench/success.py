@@ -20,6 +20,11 @@ scenes after one warm-up chunk, so no compile is timed). For the exhaustive sear
 direct search (every pose scored by ``tectum.hand.sound``'s own quadrature) are reported beside the
 summed-area-table search that runs.
 
+Height families (issue 12, ``bench._heights``): ``--height-families stacked flat ...`` (``all``: every
+one) compares the height reflex, the darkness reflex and an exhaustive search in 3-D and in trials with
+the true heights; given without ``--families``, the 2-D families are skipped. Results go to the JSON's
+``height_families`` and ``height_targets``.
+
 Targets (issue 4): the reflex within 5 points of the exhaustive search at >= 1000x less compute, >= 30
 points above the centre of gravity, between < 1% in multi-object scenes. The JSON is rewritten after
 every family.
@@ -37,7 +42,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from bench import _common, _trials, baselines
+from bench import _common, _heights, _trials, baselines
 from tectum.sim import scenes as sim_scenes
 from tectum.sim.trials import TrialConfig
 from tectum import GraspCommand, ReflexConfig
@@ -196,6 +201,8 @@ def main(argv=None):
     p.add_argument("--quick", action="store_true", help="8 scenes a family (< 2 min on 2 cores)")
     p.add_argument("--tiny", action="store_true", help="4 scenes of three families (tests)")
     p.add_argument("--families", nargs="+", default=None)
+    p.add_argument("--height-families", nargs="+", default=None,
+                   help=f"height families ({', '.join(_heights.FAMILIES)} or all); alone, no 2-D families run")
     p.add_argument("--engine", choices=("auto", "mjx", "native"), default="auto",
                    help="auto: MJX on an accelerator, native MuJoCo on the CPU (faster there, shared/notes/MJX.md)")
     p.add_argument("--device", default=None, help="cpu or gpu (default: JAX's default backend)")
@@ -214,7 +221,12 @@ def main(argv=None):
     if a.tiny:
         a.n, a.chunk = 4, 4
         a.families = a.families or ["bar", "too_wide", "two"]
-    families = a.families or list(DEFAULT_FAMILIES)
+    height_families = a.height_families or []
+    if height_families == ["all"]:
+        height_families = list(_heights.FAMILIES)
+    if [f for f in height_families if f not in _heights.FAMILIES]:
+        p.error(f"unknown height families; known: {list(_heights.FAMILIES)}")
+    families = a.families or ([] if height_families else list(DEFAULT_FAMILIES))
     unknown = [f for f in families if f not in sim_scenes.FAMILIES]
     if unknown:
         p.error(f"unknown families {unknown}; known: {list(sim_scenes.FAMILIES)}")
@@ -235,7 +247,7 @@ def main(argv=None):
               "trial_config": None}
     result["trial_config"] = {k: getattr(tcfg, k) for k in ("dt", "n_steps", "iterations", "max_geom_pairs", "map_batch")}
     methods = list(baselines.METHODS)
-    prog = _common.Progress(len(families) * (len(methods) + 2), "start")
+    prog = _common.Progress(len(families) * (len(methods) + 2) + len(height_families), "start")
     key = jax.random.PRNGKey(a.seed)
     t_start = time.perf_counter()
     for fi, fam in enumerate(families):
@@ -287,10 +299,32 @@ def main(argv=None):
         result["elapsed_s"] = time.perf_counter() - t_start
         _common.write_json(a.json, result)
         prog.update(1)
+    if height_families:
+        def save(heights_result):
+            result["height_families"] = heights_result
+            result["height_targets"] = _heights.targets(heights_result)
+            result["elapsed_s"] = time.perf_counter() - t_start
+            _common.write_json(a.json, result)
+        _heights.run(height_families, a.n, a.seed, engine, prog, on_family=save)
     prog.close()
-    _plot(result, png)
-    print(_table(result))
+    if families:
+        _plot(result, png)
+        print(_table(result))
+    if height_families:
+        print(_height_table(result))
     return result
+
+
+def _height_table(result):
+    lines = ["height family | method | valid | sound 3-D | success | held where sound",
+             "---|---|---|---|---|---"]
+    for fam, out in result["height_families"].items():
+        for m in _heights.METHODS:
+            r = out[m]
+            held = "-" if r["held_where_sound"] is None else f"{r['held_where_sound']:.3f}"
+            lines.append(f"{fam} | {m} | {r['valid']:.3f} | {r['sound_3d']:.3f} | {r['success']:.3f} | {held}")
+    lines.append(f"targets: {result['height_targets']}")
+    return "\n".join(lines)
 
 
 def _direct_search_flops(shape, cfg):

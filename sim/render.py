@@ -8,7 +8,7 @@ Headless rendering. On Linux with no display (``DISPLAY`` and ``WAYLAND_DISPLAY`
 ``MUJOCO_GL`` chosen by the user, rendering uses EGL, which Mesa serves without a GPU or a screen
 (surfaceless platform, llvmpipe software rasteriser). Debian/Ubuntu packages: ``libegl1
 libegl-mesa0 libgl1-mesa-dri libopengl0`` (``.ci/run`` installs them). ``MUJOCO_GL`` is read when
-``mujoco`` is first imported, which ``sim`` does before this module runs, so ``_headless_gl`` points
+``mujoco`` is first imported, which ``sim`` does before this module runs, so ``headless_gl`` points
 MuJoCo's context class at EGL itself; an explicit ``MUJOCO_GL`` (``egl``, ``osmesa``, ``glfw``) is
 always respected.
 """
@@ -25,7 +25,7 @@ import numpy as np
 from . import trials, world
 from .trials import TrialConfig
 
-__all__ = ["Trajectory", "simulate", "render", "key_frames", "save", "KEY_FRAMES"]
+__all__ = ["Trajectory", "simulate", "render", "key_frames", "save", "headless_gl", "KEY_FRAMES"]
 
 KEY_FRAMES = ("before", "grasp", "lift")
 _TABLE_RGBA = (0.86, 0.84, 0.80, 1.0)
@@ -33,7 +33,7 @@ _HAND_RGBA = (0.95, 0.55, 0.15, 1.0)
 _OBJECT_RGBA = ((0.75, 0.15, 0.15, 1.0), (0.15, 0.35, 0.75, 1.0), (0.2, 0.6, 0.25, 1.0))
 
 
-def _headless_gl():
+def headless_gl():
     """Make ``mujoco.Renderer`` use EGL when there is no display and the user chose no backend."""
     if os.environ.get("MUJOCO_GL") or platform.system() != "Linux":
         return
@@ -63,20 +63,22 @@ class Trajectory(NamedTuple):
     objects: list
 
 
-def simulate(objects, command, config: TrialConfig = TrialConfig()) -> Trajectory:
+def simulate(objects, command, config: TrialConfig = TrialConfig(), levels=None) -> Trajectory:
     """Replay one grasp trial in native MuJoCo, keeping every state.
 
     Args:
       objects: list of CCW polygons ``[m, 2]`` (retina units = cm), as for ``sim.grasp_trials``.
-      command: ``(x, y, theta, width)`` in cm and radians, or a ``GraspCommand`` of scalars.
+      command: ``(x, y, theta, width)`` in cm and radians (or ``(..., z)``), or a ``GraspCommand`` /
+        ``tectum.HeightCommand`` of scalars.
       config: ``TrialConfig``.
+      levels: ``(base, top)`` cm per object, as ``sim.trials.prepare``'s (stacked bodies, true heights).
     Returns:
       ``Trajectory``.
     Raises:
       ValueError: bad objects (as ``grasp_trials``) or a command the hand cannot take.
     """
-    rows = command if hasattr(command, "theta") else np.asarray(command, np.float64).reshape(1, 4)
-    setup = trials.prepare([objects], rows, config)
+    rows = command if hasattr(command, "theta") else np.asarray(command, np.float64).reshape(1, -1)
+    setup = trials.prepare([objects], rows, config, levels=None if levels is None else [levels])
     if not setup.attempted[0]:
         raise ValueError(f"command {tuple(setup.commands[0])} is declined (valid=False), not finite or its "
                          f"width is outside (0, {config.max_opening}]")
@@ -130,7 +132,7 @@ def render(traj: Trajectory, steps=None, width: int = 320, height: int = 240, di
            elevation: float = -30.0) -> np.ndarray:
     """Frames ``[n, height, width, 3]`` (uint8) of ``traj`` at ``steps`` (default: every 4th step and
     the last), from a camera looking at the objects obliquely to the hand's approach."""
-    _headless_gl()
+    headless_gl()
     model = traj.model
     _colour(model, len(traj.objects))
     model.vis.headlight.ambient[:] = 0.45  # the model has no lights of its own
@@ -159,7 +161,7 @@ def key_frames(traj: Trajectory, **kw) -> dict:
 
 
 def save(objects, command, out_stem, config: TrialConfig = TrialConfig(), every: int = 4,
-         frame_ms: int = 40, **kw) -> dict:
+         frame_ms: int = 40, levels=None, **kw) -> dict:
     """Replay and render one trial: ``{stem}_before.png``, ``{stem}_grasp.png``, ``{stem}_lift.png``
     and the animated ``{stem}.gif`` (every ``every``-th step, ``frame_ms`` per frame, the last frame
     held).
@@ -170,7 +172,7 @@ def save(objects, command, out_stem, config: TrialConfig = TrialConfig(), every:
     """
     from PIL import Image
 
-    traj = simulate(objects, command, config)
+    traj = simulate(objects, command, config, levels)
     stem = Path(out_stem)
     stem.parent.mkdir(parents=True, exist_ok=True)
     keys = [traj.phases[k] for k in KEY_FRAMES]

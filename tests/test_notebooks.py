@@ -10,9 +10,10 @@ NOTEBOOKS = sorted((Path(__file__).resolve().parents[1] / "notebooks").glob("*.i
 CELL_TIMEOUT = 300  # s; the slowest small cell (a first compile on a busy 2-core machine) takes ~30 s
 
 
-def test_the_four_notebooks_are_there():
+def test_the_five_notebooks_are_there():
     assert [p.name for p in NOTEBOOKS] == ["00_quickstart.ipynb", "01_paper_figures.ipynb",
-                                           "02_serial_vs_parallel.ipynb", "03_grasp_trials.ipynb"]
+                                           "02_serial_vs_parallel.ipynb", "03_grasp_trials.ipynb",
+                                           "04_three_d.ipynb"]
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])

@@ -1,0 +1,121 @@
+"""``bench.success``'s height families (``tectum.sim.heights``): the height reflex, the darkness reflex and
+an exhaustive search on the same scenes, judged in 3-D and in grasp trials with the true heights.
+
+Methods:
+  height      ``tectum.reflex_height`` on the scene's height map; the hand descends to its ``z``.
+  darkness    ``tectum.reflex`` on the scene's silhouette; the hand descends to the table
+              (``TrialConfig.tip_clearance``), as in every 2-D trial.
+  exhaustive  at each of the height reflex's slice heights, lowest first, ``bench.baselines.exhaustive``
+              (every grid pose) on that slice's obstacle sheet (``tectum.height.height_slices``); the
+              first pose that is also clear of the slice's grip sheet (``tectum.height.clear``) is
+              taken, at that height: the best that the same sheets allow.
+Per family and method: ``valid``; ``sound_3d`` (``tectum.sim.heights.sound`` on the true bodies, at the
+command's z: the darkness reflex's is ``tip_clearance``); ``success`` (native or MJX trials with the true
+heights, ``TrialConfig(supports=1)``); ``held_where_sound``: success over the scenes where the exhaustive
+search found a grasp sound in 3-D. Targets (issue 12): held_where_sound >= 0.95 for the height reflex on
+every family but ``flat``, ``flat`` declined >= 0.95, on ``stacked`` the height reflex's success >= the
+darkness reflex's + 0.30.
+"""
+from __future__ import annotations
+
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import tectum
+from bench import _common, baselines
+from tectum import height as th
+from tectum.sim import heights, trials
+
+FAMILIES = tuple(heights.HEIGHT_FAMILIES)
+METHODS = ("height", "darkness", "exhaustive")
+TRIAL_CONFIG = trials.TrialConfig(supports=1, steps_descend=80)  # 0.32 s: from 15 cm down without lag
+
+
+def exhaustive_3d(height_maps, config: th.HeightConfig = th.HeightConfig(), chunk: int = 4) -> tectum.HeightCommand:
+    """The exhaustive search at the slice heights (module docstring), ``height_maps [n, H, W]``."""
+    hm = jnp.asarray(height_maps, jnp.float32)
+    grip, obstacle = th.height_slices(jnp.moveaxis(hm, 0, -1), config)
+    n = hm.shape[0]
+    out = None
+    for z, g, o in zip(config.levels, grip, obstacle):
+        g, o = jnp.moveaxis(g, -1, 0), jnp.moveaxis(o, -1, 0)
+        cmd = baselines.exhaustive(o, config=config.reflex, chunk=chunk)
+        ok = np.asarray(cmd.valid) & np.asarray(jax.vmap(lambda gg, oo, c: th.clear((gg, oo), c, config.reflex))(g, o, cmd))
+        here = tectum.HeightCommand(*(np.asarray(getattr(cmd, f)) for f in ("x", "y", "theta", "width")),
+                                    np.full(n, z, np.float32), np.asarray(cmd.strength), ok)
+        if out is None:
+            out = here
+        else:
+            take = ~out.valid & here.valid
+            out = tectum.HeightCommand(*(np.where(take, b, a) for a, b in zip(out, here)))
+    return out
+
+
+def _sound(scenes, cmd, z=None):
+    out = []
+    for k, s in enumerate(scenes):
+        c = jax.tree_util.tree_map(lambda v: np.asarray(v)[k], cmd)
+        if z is not None:
+            c = tectum.HeightCommand(c.x, c.y, c.theta, c.width, np.float32(z), c.strength, c.valid)
+        out.append(heights.sound(s, c))
+    return np.array(out)
+
+
+def run(families, n, seed, engine, prog=None, on_family=None):
+    """``{family: {method: {...}}}`` (module docstring); ``on_family(result)`` after each family."""
+    result = {}
+    tip = TRIAL_CONFIG.tip_clearance
+    for fi, fam in enumerate(families):
+        sc = heights.generate_heights(fam, n, seed=seed * 1000 + 500 + fi)
+        hm = np.stack([s.height for s in sc])
+        retina = np.stack([s.retina for s in sc]).astype(np.float32)
+        t0 = time.perf_counter()
+        cmds = {"height": jax.tree_util.tree_map(np.asarray, tectum.reflex_height(hm))}
+        t_h = time.perf_counter() - t0
+        cmds["darkness"] = jax.tree_util.tree_map(np.asarray, tectum.reflex(retina))
+        cmds["exhaustive"] = exhaustive_3d(hm)
+        sound = {"height": _sound(sc, cmds["height"]), "darkness": _sound(sc, cmds["darkness"], z=tip),
+                 "exhaustive": _sound(sc, cmds["exhaustive"])}
+        objs = [[b.polygon for b in s.bodies] for s in sc]
+        levels = [[(b.base, b.top) for b in s.bodies] for s in sc]
+        rows = np.concatenate([np.stack([np.asarray(getattr(cmds[m], f), np.float64) for f in ("x", "y", "theta", "width")]
+                                        + [np.asarray(cmds[m].z, np.float64) if m != "darkness" else np.full(n, tip)], 1)
+                               for m in METHODS])
+        valid = np.concatenate([np.asarray(cmds[m].valid, bool) for m in METHODS])
+        rows[~valid] = np.nan  # declined: never attempted
+        t0 = time.perf_counter()
+        res = trials.grasp_trials(objs * len(METHODS), rows, TRIAL_CONFIG, engine=engine, levels=levels * len(METHODS))
+        fam_out = {"n": n, "trial_seconds": time.perf_counter() - t0, "height_reflex_seconds_with_compile": t_h}
+        exists = sound["exhaustive"]
+        for i, m in enumerate(METHODS):
+            s = slice(i * n, (i + 1) * n)
+            ok = res.success[s]
+            fam_out[m] = {"valid": float(np.mean(cmds[m].valid)), "sound_3d": float(np.mean(sound[m])),
+                          "success": float(np.mean(ok)), "blocked": float(np.mean(res.blocked[s] & res.attempted[s])),
+                          "held_where_sound": float(np.mean(ok[exists])) if exists.any() else None,
+                          "sound_exists": float(np.mean(exists))}
+        result[fam] = fam_out
+        if on_family is not None:
+            on_family(result)
+        if prog is not None:
+            prog.update(1, fam)
+    return result
+
+
+def targets(result):
+    """The issue's Done-means checks on a ``run`` result (None where a family was not run)."""
+    out = {}
+    held = [result[f]["height"]["held_where_sound"] for f in result if f != "flat"]
+    held = [h for h in held if h is not None]
+    out["held_where_sound_min"] = min(held) if held else None
+    out["held_where_sound_ok"] = None if not held else bool(min(held) >= 0.95)
+    if "flat" in result:
+        declined = 1 - result["flat"]["height"]["valid"]
+        out["flat_declined"], out["flat_declined_ok"] = declined, bool(declined >= 0.95)
+    if "stacked" in result:
+        gain = result["stacked"]["height"]["success"] - result["stacked"]["darkness"]["success"]
+        out["stacked_gain"], out["stacked_gain_ok"] = gain, bool(gain >= 0.30)
+    return out

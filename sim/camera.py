@@ -1,0 +1,126 @@
+"""A depth camera over the table: MuJoCo renders a depth image, which is back-projected and resampled
+onto the retina's grid as a height map (``tectum.reflex_height``'s input).
+
+The camera (``Camera``): a pinhole looking straight down from ``height`` cm above the table's centre
+(``(table_size / 2, table_size / 2)``), vertical field of view ``fovy`` degrees, ``size x size`` pixels
+(default 1.5 m, 24 degrees, 256 x 256: the 50 cm patch fills 78% of the image, about 0.25 cm a pixel at
+the table, some 16 pixels a retina square). Rendered headless through EGL as ``sim.render`` does, by
+MuJoCo's free camera (elevation -90 degrees, azimuth 90: image rows run along -y, columns along +x), with
+the hand moved out of sight; MuJoCo's depth buffer is the distance along the optical axis, so a pixel's
+height above the table is ``height - depth``.
+
+Back-projection: pixel ``(r, c)`` at depth ``d`` sees the point ``x = cx + (c + 0.5 - W/2) d / f``,
+``y = cy - (r + 0.5 - H/2) d / f`` (``f = (H/2) / tan(fovy/2)`` pixels), at that height. Resampling: a
+retina square's height is the mean height of the points that fall in it (area-weighted, as the
+height map of ``tectum.sim.heights`` is); a square no point falls in (hidden behind a tall object, or
+lost) is NaN: unknown, which the height reflex treats as neither empty nor graspable. What lies outside
+the picture is unknown too.
+
+Sensor model (``noise``): Gaussian depth noise of ``sigma`` cm per pixel, and each pixel missing
+(no return) with probability ``dropout``, before back-projection.
+
+The objects are drawn as the trial world's boxes (``sim.world``: a polygon as up to 8 boxes, 2-4% of area
+off on curved outlines), so the camera sees the simulated objects, not the exact polygons.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import mujoco
+import numpy as np
+
+from . import world
+from .render import headless_gl
+from .trials import TrialConfig
+
+__all__ = ["Camera", "depth_image", "back_project", "height_map", "observe"]
+
+
+@dataclasses.dataclass(frozen=True)
+class Camera:
+    """height: cm above the table; fovy: vertical field of view, degrees; size: pixels a side;
+    sigma: depth noise, cm (std. dev. per pixel); dropout: probability that a pixel is missing."""
+    height: float = 150.0
+    fovy: float = 24.0
+    size: int = 256
+    sigma: float = 0.0
+    dropout: float = 0.0
+
+    @property
+    def focal(self) -> float:
+        """Focal length in pixels."""
+        return (self.size / 2) / math.tan(math.radians(self.fovy) / 2)
+
+
+def _model(bodies, cfg):
+    polys = [np.asarray(b.polygon, float) for b in bodies]
+    levels = [(b.base, b.top) for b in bodies]
+    cfg = cfg.replace(supports=max(cfg.supports, len(bodies) - 1))
+    return world.build(polys, cfg, None, levels)
+
+
+def depth_image(bodies, camera: Camera = Camera(), config: TrialConfig = TrialConfig()) -> np.ndarray:
+    """The depth image ``[size, size]`` (cm along the optical axis) of a scene's ``bodies``
+    (``tectum.sim.heights.Body``), noiseless."""
+    headless_gl()
+    model = _model(bodies, config)
+    model.vis.global_.fovy = camera.fovy
+    model.vis.map.znear = 0.01
+    data = mujoco.MjData(model)
+    data.qpos[:3] = [-10.0, -10.0, 5.0]  # the hand far out of sight
+    mujoco.mj_forward(model, data)
+    cam = mujoco.MjvCamera()
+    cam.type = mujoco.mjtCamera.mjCAMERA_FREE
+    centre = config.table_size / 2 * world.CM
+    cam.lookat[:] = [centre, centre, 0.0]
+    cam.distance = camera.height * world.CM
+    cam.elevation, cam.azimuth = -90.0, 90.0
+    renderer = mujoco.Renderer(model, camera.size, camera.size)
+    try:
+        renderer.enable_depth_rendering()
+        renderer.update_scene(data, camera=cam)
+        depth = renderer.render().copy()
+    finally:
+        renderer.close()
+    return depth.astype(np.float64) / world.CM
+
+
+def back_project(depth, camera: Camera = Camera(), table_size: float = 50.0):
+    """``(x, y, z)`` cm, each ``[size, size]``: the table points the pixels see (NaN where missing)."""
+    n = camera.size
+    f = camera.focal
+    c = (np.arange(n) + 0.5 - n / 2) / f
+    cx = cy = table_size / 2
+    x = cx + c[None, :] * depth
+    y = cy - c[:, None] * depth
+    return x, y, camera.height - depth
+
+
+def height_map(depth, camera: Camera = Camera(), shape=(50, 50), table_size: float = 50.0) -> np.ndarray:
+    """The height map ``[H, W]`` (cm) from a depth image: back-projected, then the mean height of the
+    points in each retina square; NaN (unknown) where none falls."""
+    x, y, z = back_project(depth, camera, table_size)
+    h, w = shape
+    ok = np.isfinite(x) & np.isfinite(y) & np.isfinite(z)
+    j = np.floor(x[ok] * w / table_size).astype(int)
+    i = np.floor(y[ok] * h / table_size).astype(int)
+    inside = (i >= 0) & (i < h) & (j >= 0) & (j < w)
+    cell = i[inside] * w + j[inside]
+    total = np.bincount(cell, weights=z[ok][inside], minlength=h * w)
+    count = np.bincount(cell, minlength=h * w)
+    out = np.full(h * w, np.nan)
+    seen = count > 0
+    out[seen] = total[seen] / count[seen]
+    return out.reshape(shape).astype(np.float32)
+
+
+def observe(scene, camera: Camera = Camera(), rng=None, config: TrialConfig = TrialConfig()) -> np.ndarray:
+    """A ``tectum.sim.heights.HeightScene`` seen by ``camera``: its height map ``[H, W]`` (cm, NaN
+    unknown), with the camera's noise and dropout drawn from ``rng`` (default: a fixed seed)."""
+    depth = depth_image(scene.bodies, camera, config)
+    if camera.sigma > 0 or camera.dropout > 0:
+        rng = np.random.default_rng(0) if rng is None else rng
+        depth = depth + rng.normal(0.0, camera.sigma, depth.shape)
+        depth[rng.random(depth.shape) < camera.dropout] = np.nan
+    return height_map(depth, camera, scene.height.shape, config.table_size)

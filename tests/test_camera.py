@@ -1,0 +1,60 @@
+"""The depth camera: geometry of the back-projection, and the height reflex fed from it against the
+reflex fed the exact height map."""
+import math
+
+import jax
+import numpy as np
+import pytest
+
+import tectum
+from tectum.sim import heights
+
+camera = pytest.importorskip("tectum.sim.camera")
+
+
+def test_back_projection_of_a_flat_table_is_its_grid():
+    cam = camera.Camera(size=64)
+    depth = np.full((64, 64), cam.height)
+    x, y, z = camera.back_project(depth, cam)
+    assert np.allclose(z, 0.0)
+    half = cam.height * math.tan(math.radians(cam.fovy) / 2)  # half the view at the table
+    assert x[0, 0] == pytest.approx(25 - half + half / 64, abs=1e-6) and y[0, 0] > y[-1, 0]
+    hm = camera.height_map(depth, cam)
+    assert np.all(np.isfinite(hm[12:38, 12:38])) and np.allclose(hm[12:38, 12:38], 0.0)
+    lost = depth.copy()
+    lost[:] = np.nan
+    assert np.all(np.isnan(camera.height_map(lost, cam)))  # no return: unknown, not empty
+
+
+def _same(a, b, k):
+    if bool(a.valid[k]) != bool(b.valid[k]):
+        return False
+    if not bool(a.valid[k]):
+        return True
+    dth = (float(a.theta[k] - b.theta[k]) + math.pi) % (2 * math.pi) - math.pi
+    return (math.hypot(float(a.x[k] - b.x[k]), float(a.y[k] - b.y[k])) < 1.0 and abs(dth) < math.radians(10)
+            and abs(float(a.z[k] - b.z[k])) < 0.5)
+
+
+@pytest.mark.slow
+def test_reflex_from_the_camera_agrees_with_the_exact_height_map():
+    """Noiseless renders of stacked, mixed, standing and tall scenes: the same grasp (within 1 cm,
+    10 degrees, the same slice) on >= 95% of them."""
+    sc = [s for f in ("stacked", "mixed", "prisms", "tall") for s in heights.generate_heights(f, 3, seed=9)]
+    seen = np.stack([camera.observe(s) for s in sc])
+    exact = tectum.reflex_height(np.stack([s.height for s in sc]))
+    got = tectum.reflex_height(seen)
+    same = [_same(exact, got, k) for k in range(len(sc))]
+    assert np.mean(same) >= 0.95, same
+    assert all(heights.sound(s, jax.tree_util.tree_map(lambda v: v[k], got)) for k, s in enumerate(sc)
+               if bool(got.valid[k]))
+
+
+@pytest.mark.slow
+def test_noise_and_missing_pixels_leave_unknown_squares_and_a_sound_grasp():
+    s = heights.generate_heights("stacked", 1, seed=12)[0]
+    cam = camera.Camera(sigma=0.1, dropout=0.3)
+    hm = camera.observe(s, cam, np.random.default_rng(1))
+    assert np.all(np.isfinite(hm[5:45, 5:45]))  # 16 pixels a square: some return in each
+    cmd = tectum.reflex_height(hm)
+    assert bool(cmd.valid) and heights.sound(s, cmd)
