@@ -4,7 +4,8 @@ onto the retina's grid as a height map (``tectum.reflex_height``'s input).
 The camera (``Camera``): a pinhole looking straight down from ``height`` cm above the table's centre
 (``(table_size / 2, table_size / 2)``), vertical field of view ``fovy`` degrees, ``size x size`` pixels
 (default 1.5 m, 24 degrees, 256 x 256: the 50 cm patch fills 78% of the image, about 0.25 cm a pixel at
-the table, some 16 pixels a retina square). Rendered headless through EGL as ``sim.render`` does, by
+the table, some 16 pixels a retina square). Rendered headless through EGL (``tectum.sim`` sets
+``MUJOCO_GL``, as for ``sim.render``), by
 MuJoCo's free camera (elevation -90 degrees, azimuth 90: image rows run along -y, columns along +x), with
 the hand moved out of sight; MuJoCo's depth buffer is the distance along the optical axis, so a pixel's
 height above the table is ``height - depth``.
@@ -31,7 +32,6 @@ import mujoco
 import numpy as np
 
 from . import world
-from .render import headless_gl
 from .trials import TrialConfig
 
 __all__ = ["Camera", "depth_image", "back_project", "height_map", "observe"]
@@ -63,7 +63,6 @@ def _model(bodies, cfg):
 def depth_image(bodies, camera: Camera = Camera(), config: TrialConfig = TrialConfig()) -> np.ndarray:
     """The depth image ``[size, size]`` (cm along the optical axis) of a scene's ``bodies``
     (``tectum.sim.heights.Body``), noiseless."""
-    headless_gl()
     model = _model(bodies, config)
     model.vis.global_.fovy = camera.fovy
     model.vis.map.znear = 0.01

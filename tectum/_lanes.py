@@ -92,30 +92,33 @@ def orient_select(c, config: ReflexConfig):
     return regions, winner, membership, strength
 
 
-def _clear_each(retina, commands, config, test=clear):
+def _clear_each(retina, commands, config, seen=None, test=clear):
     """``test`` (``tectum.hand.clear``) of every candidate command: leaves ``[n, *lanes]``, returns
     ``[n, *lanes]`` (one footprint program for all candidates, not one per candidate). ``retina`` is
     what ``test`` reads: an array, or a tuple of arrays, ``[H, W, *lanes]``."""
-    each = jax.vmap(test, in_axes=(None, 0, None))
-    ndim = {leaf.ndim for leaf in jax.tree_util.tree_leaves(retina)}
-    if ndim == {2}:
-        return each(retina, commands, config)
-    if ndim != {3}:
-        raise ValueError(f"the motor stage takes [H, W] or [H, W, lanes] retinas, got ranks {sorted(ndim)}")
-    return jax.vmap(each, in_axes=(2, 1, None), out_axes=1)(retina, commands, config)
+    shape = jax.tree_util.tree_leaves(retina)[0].shape
+    if seen is None:
+        seen = jnp.ones(shape, bool)
+    each = jax.vmap(test, in_axes=(None, 0, None, None))
+    if len(shape) == 2:
+        return each(retina, commands, config, seen)
+    if len(shape) != 3:
+        raise ValueError(f"the motor stage takes [H, W] or [H, W, lanes] retinas, got {shape}")
+    return jax.vmap(each, in_axes=(2, 1, None, 2), out_axes=1)(retina, commands, config, seen)
 
 
-def command_from_openings(retina, c, o_left, o_right, membership, strength, config, test=clear):
+def command_from_openings(retina, c, o_left, o_right, membership, strength, config, seen=None, test=clear):
     """``tectum.motor.motor_command`` from each cell's d- and e-weighted mean openings instead of d and e,
     on sequences of per-orientation maps with a lane axis.
 
     Args:
-      retina: ``[H, W, *lanes]`` (at most one lane axis), or whatever ``test`` reads.
+      retina: ``[H, W, *lanes]`` (at most one lane axis), or whatever ``test`` reads; seen: the same
+        shape, bool (default: all).
       c, o_left, o_right, membership: sequences of ``n_orient`` maps ``[H, W, *lanes]``
         (``o_left``, ``o_right`` as ``orient_finger_room`` gives them).
       strength: ``[*lanes]``.
-      test: the veto's footprint test of one command on one sheet, ``test(retina, command, config)
-        -> bool`` (``tectum.hand.clear``; ``tectum.height.clear`` reads two sheets).
+      test: the veto's footprint test of one command, ``test(retina, command, config, seen) -> bool``
+        (``tectum.hand.clear``; ``tectum.height.clear`` reads two sheets).
     Returns:
       ``GraspCommand`` with leaves ``[*lanes]``.
     """
@@ -174,7 +177,7 @@ def command_from_openings(retina, c, o_left, o_right, membership, strength, conf
     sh_b, held_b = read(shift), read(held)
     cos_b, sin_b = jnp.asarray(cos)[kb], jnp.asarray(sin)[kb]
     best = finish(top, cos_b, sin_b, (jb + 0.5) - sin_b * sh_b, (ib + 0.5) + cos_b * sh_b, held_b)
-    ok = _clear_each(retina, jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), averaged, best), config, test)
+    ok = _clear_each(retina, jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), averaged, best), config, seen, test)
     ok_avg, ok_best = averaged.valid & ok[0], best.valid & ok[1]
     out = jax.tree_util.tree_map(lambda a, b: jnp.where(ok_avg, a, jnp.where(ok_best, b, a)), averaged, best)
     return out._replace(valid=ok_avg | ok_best)

@@ -35,7 +35,8 @@ biased by ``exp(-bias_height * (z_s - z_0) / finger_depth)``: an awkwardness bia
 the arm, that prefers the lower grasp (more finger on the object, less torque) when two slices see the
 same grasp. The motor stage (``command_from_openings``) reads the slices' maps mixed by those weights;
 ``z`` is the weighted mean slice height, and its veto checks the hand against both sheets mixed alike
-(``clear``: fingers and palm off the obstacle sheet, slot holding grip sheet). Flat objects lower than
+(``clear``: fingers and palm off the obstacle sheet and off unknown squares, which count as unseen for
+``tectum.hand.sound``, as does everything beyond the map; slot holding grip sheet). Flat objects lower than
 ``floor + grip`` never excite class a: the command is declined (``valid=False``).
 
 Occupancy: a square's mean height does not say how much of it is above ``z``. Our model: a square holds
@@ -192,12 +193,12 @@ def tongue_and_bound(grip, obstacle, config: ReflexConfig):
     return jax.lax.optimization_barrier((tuple(a), tuple(b)))
 
 
-def clear(sheets, command, config: ReflexConfig) -> jnp.ndarray:
+def clear(sheets, command, config: ReflexConfig, seen=None) -> jnp.ndarray:
     """The veto in 3-D: the hand of ``command`` is sound on ``sheets = (grip, obstacle)`` ``[H, W]``:
-    fingers and palm off the obstacle sheet and the slot holding the grip sheet. Since grip <= obstacle
-    square by square, that is ``tectum.hand.clear`` on both sheets."""
+    fingers and palm off the obstacle sheet (and off squares not ``seen``) and the slot holding the
+    grip sheet. Since grip <= obstacle square by square, that is ``tectum.hand.clear`` on both."""
     grip, obstacle = sheets
-    return footprint_clear(grip, command, config) & footprint_clear(obstacle, command, config)
+    return footprint_clear(grip, command, config, seen) & footprint_clear(obstacle, command, config, seen)
 
 
 class HeightSheets(NamedTuple):
@@ -239,7 +240,8 @@ def _stages(height, config: HeightConfig):
         sheets = (mix(grip_l), mix(obstacle_l))
         strength = jnp.sum(strength.reshape(s, n) * weight, 0)
     with jax.named_scope("motor_command"):
-        cmd = command_from_openings(sheets, region, o_left, o_right, (1.0,) * len(c), strength, rc, clear)
+        cmd = command_from_openings(sheets, region, o_left, o_right, (1.0,) * len(c), strength, rc,
+                                    jnp.isfinite(height), clear)
     z = jnp.sum(weight * levels[:, None], 0)
     valid = cmd.valid & (strength > rc.min_strength)
     command = HeightCommand(cmd.x, cmd.y, cmd.theta, cmd.width, z, strength, valid)
@@ -252,7 +254,7 @@ def _command_lanes(height, config):
 
 @jax.jit
 def _reflex_height(height, config):
-    return over_lanes(_command_lanes, height, config, lanes_per_sheet=config.n_slices)
+    return over_lanes(_command_lanes, (height,), config, lanes_per_sheet=config.n_slices)
 
 
 def _check(height) -> jnp.ndarray:

@@ -29,7 +29,7 @@ from tectum.motor import GraspCommand, motor_command
 from tectum.select import select
 
 __all__ = ["Sheets", "Stages", "SHEETS", "LANES", "stages", "reflex", "sheets", "batched_reflex",
-           "check_retina", "validate", "LANE_CHUNK", "over_lanes"]
+           "check_retina", "check_seen", "validate", "LANE_CHUNK", "over_lanes"]
 
 
 class Sheets(NamedTuple):
@@ -59,7 +59,7 @@ class Stages(NamedTuple):
 
     detectors: ``retina -> (a, b)``; concurrence: ``(a, b) -> (c, left, right)`` (the fingers'
     evidence: d and e, or each cell's mean openings); select: ``c -> (regions, winner, membership,
-    strength)``; motor: ``(retina, c, left, right, membership, strength) -> GraspCommand``.
+    strength)``; motor: ``(retina, c, left, right, membership, strength, config, seen) -> GraspCommand``.
     """
     detectors: Callable
     concurrence: Callable
@@ -76,12 +76,13 @@ SHEETS = Stages(tongue_and_bound, _c_first, select, motor_command)
 LANES = Stages(_lanes.orient_maps, _lanes.orient_finger_room, _lanes.orient_select, _lanes.command_from_openings)
 
 
-def stages(retina: jax.Array, config: ReflexConfig, layout: Stages = SHEETS):
+def stages(retina: jax.Array, config: ReflexConfig, layout: Stages = SHEETS, seen=None):
     """The reflex's stage sequence, once for both layouts.
 
     Args:
       retina: ``[H, W, *lanes]`` (``SHEETS``: one retina ``[H, W]``; ``LANES``: ``[H, W, L]``).
       layout: ``SHEETS`` or ``LANES``.
+      seen: bool like ``retina``, the squares it saw (default: all; see ``reflex``).
     Returns:
       ``(maps, command)``: ``maps = (a, b, c, left, right, regions, winner, membership)`` in the
       layout's form, and the ``GraspCommand`` (leaves ``[*lanes]``), valid only where the retina was
@@ -97,13 +98,13 @@ def stages(retina: jax.Array, config: ReflexConfig, layout: Stages = SHEETS):
     with jax.named_scope("select"):
         regions, winner, membership, strength = layout.select(c, config)
     with jax.named_scope("motor_command"):
-        cmd = layout.motor(clean, c, left, right, membership, strength, config)
+        cmd = layout.motor(clean, c, left, right, membership, strength, config, seen)
     cmd = cmd._replace(valid=finite & cmd.valid & (strength > config.min_strength))
     return (a, b, c, left, right, regions, winner, membership), cmd
 
 
-def _sheets_one(retina: jax.Array, config: ReflexConfig) -> Sheets:
-    (a, b, c, d, e, regions, winner, membership), cmd = stages(retina, config, SHEETS)
+def _sheets_one(retina: jax.Array, seen: jax.Array, config: ReflexConfig) -> Sheets:
+    (a, b, c, d, e, regions, winner, membership), cmd = stages(retina, config, SHEETS, seen)
     return Sheets(a, b, d, e, c, regions, winner, membership, cmd)
 
 
@@ -122,63 +123,83 @@ def check_retina(retina) -> jax.Array:
     return jnp.asarray(retina, jnp.float32)
 
 
-def _lift(fn, retina, config):
+def check_seen(seen, retina) -> jax.Array:
+    """``seen`` as bool of ``retina``'s shape (all True where None; a ``[H, W]`` mask serves a whole
+    batch), or ``ValueError`` for a shape that does not fit."""
+    if seen is None:
+        return jnp.ones(retina.shape, bool)
+    seen = jnp.asarray(seen)
+    if seen.shape[-2:] != retina.shape[-2:] or seen.ndim > retina.ndim:
+        raise ValueError(f"seen must be (..., H, W) like the retina {tuple(retina.shape)}, got {tuple(seen.shape)}")
+    return jnp.broadcast_to(seen.astype(bool), retina.shape)
+
+
+def _lift(fn, retina, seen, config):
     batch = retina.shape[:-2]
     flat = retina.reshape((-1,) + retina.shape[-2:])
-    out = jax.vmap(fn, in_axes=(0, None))(flat, config)
+    out = jax.vmap(fn, in_axes=(0, 0, None))(flat, seen.reshape(flat.shape), config)
     return jax.tree_util.tree_map(lambda v: v.reshape(batch + v.shape[1:]), out)
 
 
-def _command_lanes(retina: jax.Array, config: ReflexConfig) -> GraspCommand:
-    return stages(retina, config, LANES)[1]
+def _command_lanes(retina: jax.Array, seen: jax.Array, config: ReflexConfig) -> GraspCommand:
+    return stages(retina, config, LANES, seen)[1]
 
 
 LANE_CHUNK = {"cpu": 32}  # retinas per pass of the lane program, by backend (others: the whole batch)
 
 
-def over_lanes(program, retina: jax.Array, config, lanes_per_sheet: int = 1):
-    """``program(sheets [H, W, N], config)`` (leaves ``[N]``) on ``retina [..., H, W]``, leaves shaped
-    like its batch: the batching behind ``reflex`` and ``tectum.reflex_height``.
+def over_lanes(program, arrays, config, lanes_per_sheet: int = 1):
+    """``program(*lanes, config)`` (leaves ``[N]``), each of ``lanes`` an ``[H, W, N]`` array, on
+    ``arrays``: a tuple of ``[..., H, W]`` arrays of one shape (the retina, its seen mask), leaves
+    shaped like their batch. The batching behind ``reflex`` and ``tectum.reflex_height``.
 
     Batches above ``LANE_CHUNK / lanes_per_sheet`` run chunk by chunk (``lax.map``, one compiled chunk
     program): a chunk's maps stay in cache, where a whole batch's [H, W, N] maps are streamed from
     memory by every stage (docs/measurements.md). A GPU wants the whole batch at once: no chunking off
     the CPU. ``lanes_per_sheet``: lanes the program makes of each sheet (the height reflex: one per
-    height slice), so that a chunk holds as many lanes as the darkness reflex's."""
+    height slice), so that a chunk holds as many lanes as the darkness reflex's. Padding sheets are
+    zeros (an empty, unseen retina: not valid)."""
     chunk = LANE_CHUNK.get(jax.default_backend())
     chunk = None if chunk is None else max(1, chunk // lanes_per_sheet)
-    batch = retina.shape[:-2]
-    flat = retina.reshape((-1,) + retina.shape[-2:])
-    n, (h, w) = flat.shape[0], flat.shape[1:]
+    batch = arrays[0].shape[:-2]
+    flat = [a.reshape((-1,) + a.shape[-2:]) for a in arrays]
+    n, (h, w) = flat[0].shape[0], flat[0].shape[1:]
     if chunk is None or n <= chunk:
-        out = program(jnp.moveaxis(flat, 0, -1), config)
+        out = program(*(jnp.moveaxis(f, 0, -1) for f in flat), config)
     else:
         m = -(-n // chunk)
-        flat = jnp.pad(flat, [(0, m * chunk - n), (0, 0), (0, 0)])  # empty retinas: not valid
-        chunks = jnp.moveaxis(flat.reshape(m, chunk, h, w), 1, -1)
-        out = jax.lax.map(lambda x: program(x, config), chunks)
+        pad = [(0, m * chunk - n), (0, 0), (0, 0)]
+        chunks = tuple(jnp.moveaxis(jnp.pad(f, pad).reshape(m, chunk, h, w), 1, -1) for f in flat)
+        out = jax.lax.map(lambda xs: program(*xs, config), chunks)
         out = jax.tree_util.tree_map(lambda v: v.reshape(-1)[:n], out)
     return jax.tree_util.tree_map(lambda v: v.reshape(batch), out)
 
 
 @jax.jit
-def batched_reflex(retina: jax.Array, config: ReflexConfig) -> GraspCommand:
+def batched_reflex(retina: jax.Array, config: ReflexConfig, seen: jax.Array | None = None) -> GraspCommand:
     """The jitted batch program behind ``reflex``: ``retina [..., H, W]`` float32 (``check_retina``)
-    to commands ``[...]``, through the ``LANES`` layout, chunked by ``over_lanes``."""
-    return over_lanes(_command_lanes, retina, config)
+    and ``seen`` bool of the same shape (``check_seen``; None: all seen) to commands ``[...]``,
+    through the ``LANES`` layout, chunked by ``over_lanes``."""
+    return over_lanes(_command_lanes, (retina, check_seen(seen, retina)), config)
 
 
 @jax.jit
-def _sheets(retina, config):
-    return _lift(_sheets_one, retina, config)
+def _sheets(retina, seen, config):
+    return _lift(_sheets_one, retina, seen, config)
 
 
-def reflex(retina, config: ReflexConfig = ReflexConfig()) -> GraspCommand:
+def reflex(retina: jax.Array, config: ReflexConfig = ReflexConfig(), seen=None) -> GraspCommand:
     """The grasp reflex: one motor command per retina.
 
     Args:
       retina: ``(..., H, W)`` darkness proportions in [0, 1] (float; cast to float32).
       config: ``ReflexConfig``.
+      seen: ``(..., H, W)`` bool (or one ``(H, W)`` for the whole batch), the squares the retina saw;
+        default all. What the retina does not show is unknown, not empty (CONVENTIONS.md): the
+        footprint check (``config.veto``) declines a hand whose fingers or palm would lie outside the
+        retina or on unseen squares (falling back to the region's best cell where that hand lies in
+        view), and unseen squares hold no object for the slot. A picture padded to a square passes
+        its padding as unseen (``tectum.image.load_retina(...).seen``).
     Returns:
       ``GraspCommand`` whose leaves have the retina's leading shape: palm ``x, y`` (retina units),
       ``theta`` (radians), ``width`` (retina units), ``strength`` and ``valid``. ``valid`` is False
@@ -187,12 +208,15 @@ def reflex(retina, config: ReflexConfig = ReflexConfig()) -> GraspCommand:
     Raises:
       ValueError, TypeError: at trace time, for a retina of the wrong rank or dtype.
     """
-    return batched_reflex(check_retina(retina), config)
+    retina = check_retina(retina)
+    return batched_reflex(retina, config, check_seen(seen, retina))
 
 
-def sheets(retina, config: ReflexConfig = ReflexConfig()) -> Sheets:
-    """Every intermediate map of the reflex, for plots and analysis (see ``Sheets``)."""
-    return _sheets(check_retina(retina), config)
+def sheets(retina: jax.Array, config: ReflexConfig = ReflexConfig(), seen=None) -> Sheets:
+    """Every intermediate map of the reflex, for plots and analysis (see ``Sheets``; ``seen`` as for
+    ``reflex``)."""
+    retina = check_retina(retina)
+    return _sheets(retina, check_seen(seen, retina), config)
 
 
 def validate(retina) -> np.ndarray:
