@@ -57,12 +57,18 @@ def test_occupancy_of_a_standing_prism_is_its_silhouette():
 
 
 def test_occupancy_of_a_stacked_block_above_its_support_is_its_silhouette():
+    """Exact on the squares whose neighbourhood holds only the support's top and the block (where the
+    support's own edge comes within a square, three levels meet and the two-level reading is off)."""
+    from scipy.ndimage import minimum_filter
+
     for s in heights.generate_heights("stacked", 4, seed=5):
         base, top = s.bodies
-        z = 0.5 * (base.top + top.top)
-        # The top's edge squares read the support's top as their low level, except where the support's
-        # own edge (0.5 cm or more away) enters their neighbourhood (measured: up to 1.2 squares in all).
-        _check_silhouette(np.asarray(height.occupancy(s.height, z)), rasterise([top.polygon]), atol=0.05, total=2.0)
+        occ = np.asarray(height.occupancy(s.height, 0.5 * (base.top + top.top)))
+        dark = rasterise([top.polygon])
+        two_level = _near_interior(dark) & (minimum_filter(s.height, 3, mode="constant", cval=0.0) >= base.top - 1e-4)
+        assert two_level[dark > 0].sum() >= 4  # some of the block is checked
+        np.testing.assert_allclose(occ[two_level], dark[two_level], atol=1e-4)
+        assert occ.min() >= 0 and occ.max() <= 1
 
 
 def _standing_prisms(seed):
