@@ -51,6 +51,7 @@ from ._quiet import import_mjx
 from .scenes import polygon_distance
 from tectum.hand import HAND, Hand
 from tectum.raster import check_polygon, polygon_area
+from tectum.shard import global_batch, local_rows
 
 mjx = import_mjx()
 
@@ -415,7 +416,10 @@ def run(setup: TrialSetup, engine: str = "mjx", threads: int = 2, devices=None, 
     Args:
       engine: ``"mjx"`` (one compiled batch; ``mjx_program``) or ``"native"`` (C MuJoCo,
         ``mujoco.rollout`` on ``threads`` threads).
-      devices: for MJX, shard the batch over these devices (default: one device, unsharded).
+      devices: for MJX, shard the batch over these devices (default: one device, unsharded). With
+        several processes (``jax.distributed``) and ``devices=jax.devices()``, every process calls
+        ``run`` together with its own ``setup`` (at least one attempted trial each) and gets back its
+        own trials' outputs (``mjx_program``).
       batch: for MJX, pad the stepped batch to at least this many trials, so that batches with
         different numbers of declined commands share one compiled shape.
     Returns:
@@ -429,7 +433,7 @@ def run(setup: TrialSetup, engine: str = "mjx", threads: int = 2, devices=None, 
     if engine == "native":
         return _run_native(setup.models, setup.qpos, setup.ctrl, setup.config, threads)
     program, args = mjx_program(setup, devices, batch)
-    return RawTrials(*(np.asarray(o)[:m] for o in program(*args)))
+    return RawTrials(*local_rows(tuple(program(*args)), m))
 
 
 def outcome(setup: TrialSetup, raw: RawTrials) -> TrialResult:
@@ -585,7 +589,7 @@ def _base_model(cfg):
     every batch, since its numpy (trace-time) fields key the compiled program."""
     m = world.build([], cfg)
     m.geom_sameframe[:] = 0
-    return mjx.put_model(m)
+    return mjx.put_model(m, device=jax.local_devices()[0])  # MJX picks jax.devices()[0]: another process's, in a multi-process run
 
 
 @functools.lru_cache(maxsize=None)
@@ -604,12 +608,15 @@ def mjx_program(setup: TrialSetup, devices=None, batch: int | None = None):
     The batch is padded on the host to whole ``map_batch`` chunks (batches of 1 to 32 share one program)
     (at least ``batch`` trials, if given) and, over several ``devices``, to a multiple of their count; then each device runs the same
     batched program on its slice (``shard_map`` over a 1-D mesh ``("trials",)``), so a trial's numbers
-    are the unsharded run's.
+    are the unsharded run's. When ``devices`` span several processes, each process's padded batch is its
+    part of the global one (``tectum.shard.global_batch``: padded to a common length with copies of its
+    last trial, assembled with ``jax.make_array_from_process_local_data``); read it back with
+    ``tectum.shard.local_rows``.
     """
     cfg, models = setup.config, setup.models
     if not models:
-        raise ValueError("no attempted trials to step")
-    devices = [jax.devices()[0]] if devices is None else list(devices)
+        raise ValueError(f"no attempted trials to step (process {jax.process_index()})")
+    devices = [jax.local_devices()[0]] if devices is None else list(devices)
     n, k = len(models), len(devices)
     total = -(-max(n, batch or 0) // cfg.map_batch) * cfg.map_batch
     total = -(-total // k) * k
@@ -622,9 +629,13 @@ def mjx_program(setup: TrialSetup, devices=None, batch: int | None = None):
         return _mjx_program(cfg), (base, pairs) + jax.tree_util.tree_map(put, batch)
     mesh = Mesh(np.array(devices), ("trials",))
     sharded, replicated = NamedSharding(mesh, PartitionSpec("trials")), NamedSharding(mesh, PartitionSpec())
+    host = lambda a: jax.device_put(np.asarray(a), replicated)  # from the host: no copy between hosts' devices
+    consts = (jax.tree_util.tree_map(host, base), host(pairs))
+    if len({d.process_index for d in devices}) > 1:
+        glob, _ = global_batch(jax.tree_util.tree_map(lambda a: np.asarray(a, np.float32), batch), sharded, fill="edge")
+        return _sharded_program(cfg, mesh), consts + tuple(glob)
     put = lambda a: jax.device_put(jnp.asarray(a, jnp.float32), sharded)
-    return (_sharded_program(cfg, mesh), (jax.device_put(base, replicated), jax.device_put(pairs, replicated))
-            + jax.tree_util.tree_map(put, batch))
+    return _sharded_program(cfg, mesh), consts + jax.tree_util.tree_map(put, batch)
 
 
 # --- native ------------------------------------------------------------------------------------------
