@@ -27,7 +27,7 @@ from tectum._numerics import EPS, box_sum, padded, safe_div, shifted_sum
 from tectum.concurrence import both, stencil_taps
 from tectum.config import ReflexConfig
 from tectum.detectors import field_sums, fire
-from tectum.hand import clear
+from tectum.fit import choose
 from tectum.motor import GraspCommand
 from tectum.select import awkwardness, winner_take_all
 
@@ -92,8 +92,8 @@ def orient_select(c, config: ReflexConfig):
     return regions, winner, membership, strength
 
 
-def _clear_each(retina, commands, config, seen=None, test=clear):
-    """``test`` (``tectum.hand.clear``) of every candidate command: leaves ``[n, *lanes]``, returns
+def _clear_each(retina, commands, config, seen, test):
+    """``test`` (e.g. ``tectum.height.clear``) of every candidate command: leaves ``[n, *lanes]``, returns
     ``[n, *lanes]`` (one footprint program for all candidates, not one per candidate). ``retina`` is
     what ``test`` reads: an array, or a tuple of arrays, ``[H, W, *lanes]``."""
     shape = jax.tree_util.tree_leaves(retina)[0].shape
@@ -107,7 +107,7 @@ def _clear_each(retina, commands, config, seen=None, test=clear):
     return jax.vmap(each, in_axes=(2, 1, None, 2), out_axes=1)(retina, commands, config, seen)
 
 
-def command_from_openings(retina, c, o_left, o_right, membership, strength, config, seen=None, test=clear):
+def command_from_openings(retina, c, o_left, o_right, membership, strength, config, seen=None, test=None):
     """``tectum.motor.motor_command`` from each cell's d- and e-weighted mean openings instead of d and e,
     on sequences of per-orientation maps with a lane axis.
 
@@ -117,8 +117,10 @@ def command_from_openings(retina, c, o_left, o_right, membership, strength, conf
       c, o_left, o_right, membership: sequences of ``n_orient`` maps ``[H, W, *lanes]``
         (``o_left``, ``o_right`` as ``orient_finger_room`` gives them).
       strength: ``[*lanes]``.
-      test: the veto's footprint test of one command, ``test(retina, command, config, seen) -> bool``
-        (``tectum.hand.clear``; ``tectum.height.clear`` reads two sheets).
+      test: None (``tectum.fit.choose``: the darkness reflex's fit and veto), or a plain veto, the
+        footprint test of one command ``test(retina, command, config, seen) -> bool`` on whatever
+        ``retina`` is (``tectum.height.clear`` reads two sheets): the averaged command if it passes,
+        else the region's strongest cell if it passes, else not valid.
     Returns:
       ``GraspCommand`` with leaves ``[*lanes]``.
     """
@@ -177,6 +179,8 @@ def command_from_openings(retina, c, o_left, o_right, membership, strength, conf
     sh_b, held_b = read(shift), read(held)
     cos_b, sin_b = jnp.asarray(cos)[kb], jnp.asarray(sin)[kb]
     best = finish(top, cos_b, sin_b, (jb + 0.5) - sin_b * sh_b, (ib + 0.5) + cos_b * sh_b, held_b)
+    if test is None:
+        return choose(averaged, best, retina, config, seen)
     ok = _clear_each(retina, jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), averaged, best), config, seen, test)
     ok_avg, ok_best = averaged.valid & ok[0], best.valid & ok[1]
     out = jax.tree_util.tree_map(lambda a, b: jnp.where(ok_avg, a, jnp.where(ok_best, b, a)), averaged, best)

@@ -23,13 +23,17 @@ structured arrays (``CELL``; d and e cells also carry their finger opening). The
   select  The awkwardness bias per c cell; each c cell adds its biased firing to the regions that
         hold it, which lists the non-empty regions. The softmax runs over all ``K H W`` regions: the
         empty ones each contribute ``exp(-P_max / scale)`` and are counted, not enumerated.
-  motor  Firing-weighted means over the c list with its membership, the footprint veto (a numpy
-        transcription of ``tectum.hand.footprint``'s quadrature), and the fallback to the region's
-        most excited cell.
+  motor  Firing-weighted means over the c list with its membership, then the fit of the hand by
+        negative information (a numpy transcription of ``tectum.fit``: the sub-square picture of the
+        partly dark squares only, the frame image at the command, the pose winner-take-all), the
+        averaged command first and the region's most excited cell if the average has no sound pose.
+
+The retina's own adaptation (``tectum.adapt``, on by default) runs first, on numpy in float64: the
+same code as the parallel stage's, so serial and parallel read the same adapted retina.
 
 Dense maps. Nothing here has the shape of the retina except the retina itself: the only whole-retina
-operations are the finiteness check and listing the dark squares (a boolean ``[H, W]`` and the index
-list). There is no convolution, no padded copy, no ``[K, H, W]`` array; patches are gathered with
+operations are the retina's adaptation, the finiteness check and listing the dark squares (a boolean
+``[H, W]`` and the index list). There is no convolution, no padded copy, no ``[K, H, W]`` array; patches are gathered with
 clipped indices. Cost and memory scale with the number of active cells, not the retina's area;
 ``tests/test_serial.py`` checks this with ``tracemalloc`` on a large, mostly empty retina.
 
@@ -43,13 +47,15 @@ from typing import NamedTuple
 
 import numpy as np
 
+from tectum import fit as _fit
 from tectum._numerics import EPS, RANGE_TOL, openings
+from tectum.adapt import adapt
 from tectum.config import ReflexConfig
 from tectum.detectors import kernels
 from tectum.hand import FINGER_TOL, HAND, INNER_MIN, PALM_TOL, SLOT_MIN, UNSEEN_TOL, Hand, as_hand
 from tectum.motor import GraspCommand
 
-__all__ = ["CELL", "FINGER_CELL", "REGION", "SerialSheets", "reflex", "sheets", "footprint", "sound"]
+__all__ = ["edge_ramps", "fit", "CELL", "FINGER_CELL", "REGION", "SerialSheets", "reflex", "sheets", "footprint", "sound"]
 
 CELL = np.dtype([("i", np.int64), ("j", np.int64), ("k", np.int64), ("excitation", np.float64)])
 FINGER_CELL = np.dtype(CELL.descr + [("opening", np.int64)])
@@ -61,6 +67,7 @@ _SUB = 8  # as tectum.hand.footprint: quadrature points per unit length
 class SerialSheets(NamedTuple):
     """The lists of one serial reflex, each a structured array sorted by ``(k, i, j)``.
 
+    retina: ``[H, W]`` float64, the adapted retina the lists read (``tectum.adapt``).
     a, b: ``CELL`` lists of the class a and b cells with non-zero firing.
     d, e: ``FINGER_CELL`` lists (``opening`` indexes ``tectum.concurrence.openings``).
     c: ``CELL`` list of non-zero palm cells.
@@ -70,6 +77,7 @@ class SerialSheets(NamedTuple):
     membership: ``[len(c)]`` each c cell's share of the chosen region.
     command: the ``GraspCommand`` (Python floats and a bool).
     """
+    retina: np.ndarray
     a: np.ndarray
     b: np.ndarray
     d: np.ndarray
@@ -283,10 +291,96 @@ def _motor(retina, c, d, e, membership, strength, config, shape, seen=None):
     best = int(np.argmax(region))  # first maximum in (k, i, j) order, as argmax of the dense map
     best_w[best] = region[best]
     fallback = _command(c, held, gx, gy, best_w, strength, config)
-    ok_avg = averaged.valid and sound(retina, averaged, config, seen)
-    ok_best = fallback.valid and sound(retina, fallback, config, seen)
-    out = averaged if ok_avg or not ok_best else fallback
-    return out._replace(valid=bool(ok_avg or ok_best))
+    ramps = edge_ramps(retina)
+    for cand in (averaged, fallback):
+        if cand.valid:
+            x, y, width, ok = fit(retina, ramps, cand, config, seen)
+            if ok:
+                return cand._replace(x=x, y=y, width=width, valid=True)
+    return averaged._replace(valid=False)
+
+
+def edge_ramps(retina):
+    """``tectum.fit.edge_ramps`` in numpy, as a list: ``(keys, abc)``, the sorted flat indices
+    ``i W + j`` of the partly dark squares that have a darkness gradient and their ramps ``[n, 3]``;
+    every other square keeps its plain darkness. Only their 3 x 3 neighbourhoods are read."""
+    h, w = retina.shape
+    part = np.argwhere(retina > 0)  # the dark list, as the detectors make it ...
+    part = part[retina[part[:, 0], part[:, 1]] < 1]  # ... less its full squares
+    if len(part) == 0:
+        return np.zeros(0, np.int64), np.zeros((0, 3))
+    i, j = part[:, 0], part[:, 1]
+    at = lambda di, dj: _gather(retina, i + di, j + dj)
+    gx = (at(-1, 1) + 2 * at(0, 1) + at(1, 1)) - (at(-1, -1) + 2 * at(0, -1) + at(1, -1))
+    gy = (at(1, -1) + 2 * at(1, 0) + at(1, 1)) - (at(-1, -1) + 2 * at(-1, 0) + at(-1, 1))
+    norm = np.hypot(gx, gy)
+    edge = norm > _fit._GRAD_EPS
+    i, j, gx, gy, norm = i[edge], j[edge], gx[edge], gy[edge], norm[edge]
+    nx, ny, v = gx / norm, gy / norm, retina[i, j]
+    a, b = np.maximum(np.abs(nx), np.abs(ny)), np.minimum(np.abs(nx), np.abs(ny))
+
+    def tau(p):
+        corner = (a + b) / 2 - np.sqrt(np.maximum(2 * a * b * p, 0.0))
+        return np.where(2 * a * p <= b, corner, a * (0.5 - p))
+
+    t = np.where(v <= 0.5, tau(v), -tau(1.0 - v))
+    k = float(_fit.SAMPLES)
+    return i * w + j, np.stack([k * nx, k * ny, 0.5 - k * t], -1)
+
+
+def fit(retina, ramps, command, config, seen=None):
+    """``tectum.fit.fit`` in numpy, for one command on ``retina [H, W]`` with its ``edge_ramps`` (and
+    the squares ``seen``, default all): ``(x, y, width, ok)`` (Python floats, a bool)."""
+    l, fw, w_max = config.finger_length, config.finger_width, config.max_opening
+    ds, dt, ws = _fit.pose_grid(w_max)
+    s, t, row, col = _fit._frame(float(w_max), float(l), float(fw))
+    h, w = retina.shape
+    keys, abc = ramps
+    c, sn = math.cos(command.theta), math.sin(command.theta)
+    px = command.x + s[:, None] * c - t[None, :] * sn
+    py = command.y + s[:, None] * sn + t[None, :] * c
+    j, i = np.floor(px), np.floor(py)
+    inside = (i >= 0) & (i < h) & (j >= 0) & (j < w)
+    ii, jj = np.clip(i, 0, h - 1).astype(np.int64), np.clip(j, 0, w - 1).astype(np.int64)
+    img = retina[ii, jj].astype(np.float64)
+    if len(keys):
+        pos = np.minimum(np.searchsorted(keys, ii * w + jj), len(keys) - 1)
+        hit = keys[pos] == ii * w + jj
+        r = abc[pos]
+        ramp = np.clip(r[..., 0] * (px - j - 0.5) + r[..., 1] * (py - i - 0.5) + r[..., 2], 0.0, 1.0)
+        img = np.where(hit, ramp, img)
+    if seen is not None:
+        inside = inside & np.asarray(seen, bool)[ii, jj]
+    img = np.where(inside, img, 1.0)
+    sat = np.pad(np.cumsum(np.cumsum(img, 0), 1), ((1, 0), (1, 0))) * (1.0 / _fit.SAMPLES) ** 2
+    step = _fit.SAMPLES // 4
+    di, dk = step * np.arange(len(ds))[:, None], step * np.arange(len(dt))[None, :]
+
+    def rect(s_a, s_b, t_a, t_b):
+        r0, r1 = row(ds[0] + s_a) + di, row(ds[0] + s_b) + di
+        c0, c1 = col(dt[0] + t_a) + dk, col(dt[0] + t_b) + dk
+        return sat[r1, c1] - sat[r0, c1] - sat[r1, c0] + sat[r0, c0]
+
+    m = _fit.MARGIN
+    move = np.abs(np.asarray(ds))[:, None] + np.abs(np.asarray(dt))[None, :]
+    scores = []
+    for wd in ws:
+        hw = wd / 2
+        slot, inner = rect(0.0, l, -hw, hw), rect(0.0, l / 2, -hw, hw)
+        left, right = rect(0.0, l, hw, hw + fw), rect(0.0, l, -hw - fw, -hw)
+        palm = rect(-fw, 0.0, -hw - fw, hw + fw)
+        margin = rect(0.0, l, hw - m, hw) + rect(0.0, l, -hw, -hw + m) + rect(0.0, m, -hw + m, hw - m)
+        ok = ((left <= _fit.FINGER_FRAC * l * fw) & (right <= _fit.FINGER_FRAC * l * fw)
+              & (palm <= _fit.PALM_FRAC * fw * (wd + 2 * fw)) & (slot >= _fit.SLOT_FRAC * l * wd)
+              & (inner >= _fit.INNER_FRAC * l / 2 * wd))
+        score = (inner + slot - _fit.MARGIN_COST * margin - _fit.BRUSH_COST * (left + right + palm)
+                 + _fit.OPEN_GAIN * wd - _fit.MOVE_COST * move)
+        scores.append(np.where(ok, score, -np.inf))
+    scores = np.stack(scores)
+    wi, si, ti = np.unravel_index(int(np.argmax(scores)), scores.shape)  # first maximum, as jnp.argmax
+    x = command.x + ds[si] * c - dt[ti] * sn
+    y = command.y + ds[si] * sn + dt[ti] * c
+    return float(x), float(y), float(ws[wi]), bool(np.isfinite(scores[wi, si, ti]))
 
 
 class Footprint(NamedTuple):
@@ -368,9 +462,11 @@ def sheets(retina: np.ndarray, config: ReflexConfig = ReflexConfig(), seen=None)
     if not (np.isfinite(retina).all() and retina.min() >= -RANGE_TOL and retina.max() <= 1 + RANGE_TOL):
         empty_cells, empty_fingers = np.empty(0, CELL), np.empty(0, FINGER_CELL)
         regions, zero_regions, zero_winner, membership, strength = _select(empty_cells, config, shape)
-        return SerialSheets(empty_cells, empty_cells, empty_fingers, empty_fingers, empty_cells, regions,
+        return SerialSheets(np.zeros(shape), empty_cells, empty_cells, empty_fingers, empty_fingers,
+                            empty_cells, regions,
                             zero_regions, zero_winner, membership,
                             GraspCommand(0.0, 0.0, 0.0, 0.0, strength, False))
+    retina = adapt(retina.astype(np.float64), config, xp=np)
     a, b = _detector_lists(retina, config)
     d, e, c = _concurrence_lists(a, b, config, shape)
     regions, zero_regions, zero_winner, membership, strength = _select(c, config, shape)
@@ -378,7 +474,7 @@ def sheets(retina: np.ndarray, config: ReflexConfig = ReflexConfig(), seen=None)
         seen = np.broadcast_to(np.asarray(seen, bool), shape)
     cmd = _motor(retina, c, d, e, membership, strength, config, shape, seen)
     cmd = cmd._replace(valid=bool(cmd.valid and strength > float(config.min_strength)))
-    return SerialSheets(a, b, d, e, c, regions, zero_regions, zero_winner, membership, cmd)
+    return SerialSheets(retina, a, b, d, e, c, regions, zero_regions, zero_winner, membership, cmd)
 
 
 def reflex(retina: np.ndarray, config: ReflexConfig = ReflexConfig(), seen=None) -> GraspCommand:
