@@ -52,20 +52,22 @@ class Trajectory(NamedTuple):
     objects: list
 
 
-def simulate(objects, command, config: TrialConfig = TrialConfig()) -> Trajectory:
+def simulate(objects, command, config: TrialConfig = TrialConfig(), levels=None) -> Trajectory:
     """Replay one grasp trial in native MuJoCo, keeping every state.
 
     Args:
       objects: list of CCW polygons ``[m, 2]`` (retina units = cm), as for ``sim.grasp_trials``.
       command: ``(x, y, theta, width)`` in cm and radians, or a ``GraspCommand`` of scalars.
       config: ``TrialConfig``.
+      levels: ``(base, top)`` cm per object, as ``sim.trials.prepare``'s (stacked bodies, true heights);
+        a command may then carry its grasp height (``(..., z)`` or a ``tectum.HeightCommand``).
     Returns:
       ``Trajectory``.
     Raises:
       ValueError: bad objects (as ``grasp_trials``) or a command the hand cannot take.
     """
-    rows = command if hasattr(command, "theta") else np.asarray(command, np.float64).reshape(1, 4)
-    setup = trials.prepare([objects], rows, config)
+    rows = command if hasattr(command, "theta") else np.asarray(command, np.float64).reshape(1, -1)
+    setup = trials.prepare([objects], rows, config, levels=None if levels is None else [levels])
     if not setup.attempted[0]:
         raise ValueError(f"command {tuple(setup.commands[0])} is declined (valid=False), not finite or its "
                          f"width is outside (0, {config.max_opening}]")
@@ -146,7 +148,7 @@ def key_frames(traj: Trajectory, **kw) -> dict:
     return dict(zip(KEY_FRAMES, imgs))
 
 
-def save(objects, command, out_stem, config: TrialConfig = TrialConfig(), every: int = 4,
+def save(objects, command, out_stem, config: TrialConfig = TrialConfig(), every: int = 4, levels=None,
          frame_ms: int = 40, **kw) -> dict:
     """Replay and render one trial: ``{stem}_before.png``, ``{stem}_grasp.png``, ``{stem}_lift.png``
     and the animated ``{stem}.gif`` (every ``every``-th step, ``frame_ms`` per frame, the last frame
@@ -158,7 +160,7 @@ def save(objects, command, out_stem, config: TrialConfig = TrialConfig(), every:
     """
     from PIL import Image
 
-    traj = simulate(objects, command, config)
+    traj = simulate(objects, command, config, levels)
     stem = Path(out_stem)
     stem.parent.mkdir(parents=True, exist_ok=True)
     keys = [traj.phases[k] for k in KEY_FRAMES]

@@ -2,7 +2,8 @@
 visual guided grasp reflex").
 
 Public face: ``ReflexConfig``, ``Hand``, ``GraspCommand``, ``reflex``, ``sheets``, ``validate``,
-``rasterise``, and the submodules ``serial`` (the paper's own serial organisation), ``hand`` (the hand's geometry and
+``rasterise``; the reflex on height maps ``reflex_height`` (``HeightConfig``, ``HeightCommand``, the
+submodule ``height``); and the submodules ``serial`` (the paper's own serial organisation), ``hand`` (the hand's geometry and
 the soundness test) and ``paper`` (the paper's scenes). ``tectum.plot`` (matplotlib drawings) and
 ``tectum.image`` (pictures to retinas) are imported on demand. The stage modules
 (``detectors``, ``concurrence``, ``select``, ``motor``) hold the readable forms of the stages;
@@ -20,11 +21,12 @@ __version__ = "0.1.0"
 
 _NAMES = {"ReflexConfig": "tectum.config", "Hand": "tectum.hand", "GraspCommand": "tectum.motor", "rasterise": "tectum.raster",
           "Sheets": "tectum.reflex", "reflex": "tectum.reflex", "sheets": "tectum.reflex",
-          "validate": "tectum.reflex"}
-_SUBMODULES = ("hand", "paper", "serial")
+          "validate": "tectum.reflex", "HeightConfig": "tectum.height", "HeightCommand": "tectum.height",
+          "reflex_height": "tectum.height"}
+_SUBMODULES = ("hand", "height", "paper", "serial")
 
 __all__ = ["ReflexConfig", "Hand", "GraspCommand", "Sheets", "reflex", "sheets", "validate", "rasterise",
-           "hand", "paper", "serial", "__version__"]
+           "HeightConfig", "HeightCommand", "reflex_height", "hand", "height", "paper", "serial", "__version__"]
 
 
 def __getattr__(name):

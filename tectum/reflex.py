@@ -32,7 +32,7 @@ from tectum.motor import GraspCommand, motor_command
 from tectum.select import select
 
 __all__ = ["Sheets", "Stages", "SHEETS", "LANES", "stages", "reflex", "sheets", "batched_reflex",
-           "check_retina", "check_seen", "validate", "LANE_CHUNK", "RANGE_TOL"]
+           "check_retina", "check_seen", "validate", "LANE_CHUNK", "RANGE_TOL", "over_lanes"]
 
 
 class Sheets(NamedTuple):
@@ -183,6 +183,33 @@ def lane_chunk(n: int, shape, backend: str) -> int:
     if n <= most:
         return most
     return -(-n // -(-n // most))
+
+
+def over_lanes(program, arrays, config, lanes_per_sheet: int = 1):
+    """``program(*lanes, config)`` (leaves ``[N]``), each of ``lanes`` an ``[H, W, N]`` array, on
+    ``arrays``: a tuple of ``[..., H, W]`` arrays of one shape (the retina, its seen mask), leaves
+    shaped like their batch. The batching behind ``reflex`` and ``tectum.reflex_height``.
+
+    Batches above ``LANE_CHUNK / lanes_per_sheet`` run chunk by chunk (``lax.map``, one compiled chunk
+    program): a chunk's maps stay in cache, where a whole batch's [H, W, N] maps are streamed from
+    memory by every stage (docs/measurements.md). A GPU wants the whole batch at once: no chunking off
+    the CPU. ``lanes_per_sheet``: lanes the program makes of each sheet (the height reflex: one per
+    height slice), so that a chunk holds as many lanes as the darkness reflex's. Padding sheets are
+    zeros (an empty, unseen retina: not valid)."""
+    chunk = LANE_CHUNK.get(jax.default_backend())
+    chunk = None if chunk is None else max(1, chunk // lanes_per_sheet)
+    batch = arrays[0].shape[:-2]
+    flat = [a.reshape((-1,) + a.shape[-2:]) for a in arrays]
+    n, (h, w) = flat[0].shape[0], flat[0].shape[1:]
+    if chunk is None or n <= chunk:
+        out = program(*(jnp.moveaxis(f, 0, -1) for f in flat), config)
+    else:
+        m = -(-n // chunk)
+        pad = [(0, m * chunk - n), (0, 0), (0, 0)]
+        chunks = tuple(jnp.moveaxis(jnp.pad(f, pad).reshape(m, chunk, h, w), 1, -1) for f in flat)
+        out = jax.lax.map(lambda xs: program(*xs, config), chunks)
+        out = jax.tree_util.tree_map(lambda v: v.reshape(-1)[:n], out)
+    return jax.tree_util.tree_map(lambda v: v.reshape(batch), out)
 
 
 @jax.jit

@@ -13,7 +13,7 @@ CELL_TIMEOUT = 300  # s; the slowest small cell (a first compile on a busy 2-cor
 def test_the_notebooks_are_there():
     assert [p.name for p in NOTEBOOKS] == ["00_quickstart.ipynb", "01_paper_figures.ipynb",
                                            "02_serial_vs_parallel.ipynb", "03_grasp_trials.ipynb",
-                                           "05_sensor.ipynb"]
+                                           "04_three_d.ipynb", "05_sensor.ipynb"]
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
