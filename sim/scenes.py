@@ -22,7 +22,7 @@ random continuous angle. ``perturb`` (``tectum.sim.sensors``) turns any scene's 
 as a camera gives it: noise, blur, a grey table, light gradients, shadows, dead pixels.
 
 Scenes with heights (stacked bodies, flat and tall objects, height maps) are ``tectum.sim.heights``,
-re-exported here as ``HEIGHT_FAMILIES``, ``generate_heights`` and ``make_height_scene``.
+which builds on this module (no re-export here: that would be an import cycle).
 """
 from __future__ import annotations
 
@@ -36,8 +36,7 @@ from tectum.raster import check_polygon, polygon_area, rasterise
 from .sensors import LEVELS, MODELS, perturb, sweep  # the camera's sensor models, for any scene
 
 __all__ = ["Scene", "FAMILIES", "GRASPABLE", "MARGIN", "CLEARANCE", "make_scene", "generate",
-           "convex_pieces", "polygon_distance", "from_mesh", "perturb", "sweep", "LEVELS", "MODELS",
-           "HEIGHT_FAMILIES", "HeightScene", "generate_heights", "make_height_scene"]
+           "convex_pieces", "polygon_distance", "from_mesh", "perturb", "sweep", "LEVELS", "MODELS"]
 
 MARGIN = 7.0  # retina units kept free at every edge: finger length 5 + palm 1 + 1 of slack
 CLEARANCE = 2.0  # least gap between two objects of a scene, retina units
@@ -439,4 +438,3 @@ def from_mesh(mesh, cell_size: float = 1.0, shape=(50, 50)) -> Scene:
     return Scene(polys, rasterise(polys, shape), "mesh")
 
 
-from .heights import HEIGHT_FAMILIES, HeightScene, generate_heights, make_height_scene  # noqa: E402

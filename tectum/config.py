@@ -90,6 +90,7 @@ class ReflexConfig:
     region_orients: int = dataclasses.field(default=3, metadata=dict(static=True))
     veto: bool = dataclasses.field(default=True, metadata=dict(static=True))
     adapt: bool = dataclasses.field(default=True, metadata=dict(static=True))
+    fit: bool = dataclasses.field(default=False, metadata=dict(static=True))
     surround: int = dataclasses.field(default=12, metadata=dict(static=True))
     inhibition: Any = 2.0
     temperature: Any = 0.002

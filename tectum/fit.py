@@ -58,6 +58,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from tectum.hand import clear
+
 
 __all__ = ["edge_ramps", "fit", "fitted", "choose", "pose_grid", "STAND_OFFS", "SIDE_SHIFTS", "OPENINGS", "SAMPLES"]
 
@@ -75,7 +77,7 @@ MARGIN_COST = 4.0
 BRUSH_COST = 20.0  # per square of darkness under a finger or the palm (a sound pose allows a little)
 OPEN_GAIN = 0.25  # per unit of opening: open as far as the neighbourhood allows
 MOVE_COST = 0.25  # per unit moved from the command
-_GRAD_EPS = 1e-6
+GRAD_EPS = 1e-6
 
 
 def _on_grid(v: float) -> float:
@@ -106,7 +108,7 @@ def edge_ramps(retina: jax.Array) -> jax.Array:
     gx = (at(-1, 1) + 2 * at(0, 1) + at(1, 1)) - (at(-1, -1) + 2 * at(0, -1) + at(1, -1))
     gy = (at(1, -1) + 2 * at(1, 0) + at(1, 1)) - (at(-1, -1) + 2 * at(-1, 0) + at(-1, 1))
     norm = jnp.hypot(gx, gy)
-    edge = (norm > _GRAD_EPS) & (retina > 0) & (retina < 1)
+    edge = (norm > GRAD_EPS) & (retina > 0) & (retina < 1)
     nx, ny = gx / jnp.where(edge, norm, 1.0), gy / jnp.where(edge, norm, 1.0)
     a, b = jnp.maximum(jnp.abs(nx), jnp.abs(ny)), jnp.minimum(jnp.abs(nx), jnp.abs(ny))
     low = retina <= 0.5
@@ -117,7 +119,7 @@ def edge_ramps(retina: jax.Array) -> jax.Array:
 
 
 @functools.lru_cache(maxsize=None)
-def _frame(max_opening: float, finger_length: float, finger_width: float):
+def frame(max_opening: float, finger_length: float, finger_width: float):
     """Sample grid of the frame image and the table offsets of every pose's parts."""
     ds, dt, ws = pose_grid(max_opening)
     l, fw, h = finger_length, finger_width, 1.0 / SAMPLES
@@ -162,7 +164,7 @@ def fit(ramps: jax.Array, command, config, seen=None):
     """
     l, fw, w_max = config.finger_length, config.finger_width, config.max_opening
     ds, dt, ws = pose_grid(w_max)
-    s, t, row, col = _frame(float(w_max), float(l), float(fw))
+    s, t, row, col = frame(float(w_max), float(l), float(fw))
     img = _frame_image(ramps, seen, command.x, command.y, command.theta, s, t)
     area = (1.0 / SAMPLES) ** 2
     sat = jnp.pad(jnp.cumsum(jnp.cumsum(img, 0), 1), ((1, 0), (1, 0))) * area
@@ -219,7 +221,22 @@ def fitted(retina: jax.Array, commands, config, seen=None):
 
 def choose(averaged, best, retina, config, seen=None):
     """The averaged command fitted if it has a sound pose, else the region's most excited cell's
-    fitted, else not valid. ``averaged``, ``best``: ``GraspCommand`` with leaves ``[*lanes]``."""
+    fitted, else not valid. ``averaged``, ``best``: ``GraspCommand`` with leaves ``[*lanes]``.
+
+    With ``config.fit`` off (the default, until the fit meets issue 8's speed and soundness bounds) the
+    paper's bare command meets the footprint veto instead: the averaged command if the hand is clear
+    there (``tectum.hand.clear``), else the strongest cell's, else not valid."""
+    if not config.fit:
+        cands = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), averaged, best)
+        seen = jnp.ones(retina.shape, bool) if seen is None else seen
+        each = jax.vmap(clear, in_axes=(None, 0, None, None))  # [2] candidates, one footprint program
+        if retina.ndim == 2:
+            ok = each(retina, cands, config, seen)
+        else:  # [H, W, lanes]
+            ok = jax.vmap(each, in_axes=(2, 1, None, 2), out_axes=1)(retina, cands, config, seen)
+        ok_avg, ok_best = averaged.valid & ok[0], best.valid & ok[1]
+        out = jax.tree_util.tree_map(lambda a, b: jnp.where(ok_avg, a, jnp.where(ok_best, b, a)), averaged, best)
+        return out._replace(valid=ok_avg | ok_best)
     cands = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), averaged, best)
     x, y, width, ok = fitted(retina, cands, config, seen)
     cands = cands._replace(x=x, y=y, width=width)

@@ -291,6 +291,11 @@ def _motor(retina, c, d, e, membership, strength, config, shape, seen=None):
     best = int(np.argmax(region))  # first maximum in (k, i, j) order, as argmax of the dense map
     best_w[best] = region[best]
     fallback = _command(c, held, gx, gy, best_w, strength, config)
+    if not config.fit:  # the footprint veto: the averaged command, else the strongest cell's, if sound
+        ok_avg = averaged.valid and sound(retina, averaged, config, seen)
+        ok_best = fallback.valid and sound(retina, fallback, config, seen)
+        out = averaged if ok_avg or not ok_best else fallback
+        return out._replace(valid=bool(ok_avg or ok_best))
     ramps = edge_ramps(retina)
     for cand in (averaged, fallback):
         if cand.valid:
@@ -314,7 +319,7 @@ def edge_ramps(retina):
     gx = (at(-1, 1) + 2 * at(0, 1) + at(1, 1)) - (at(-1, -1) + 2 * at(0, -1) + at(1, -1))
     gy = (at(1, -1) + 2 * at(1, 0) + at(1, 1)) - (at(-1, -1) + 2 * at(-1, 0) + at(-1, 1))
     norm = np.hypot(gx, gy)
-    edge = norm > _fit._GRAD_EPS
+    edge = norm > _fit.GRAD_EPS
     i, j, gx, gy, norm = i[edge], j[edge], gx[edge], gy[edge], norm[edge]
     nx, ny, v = gx / norm, gy / norm, retina[i, j]
     a, b = np.maximum(np.abs(nx), np.abs(ny)), np.minimum(np.abs(nx), np.abs(ny))
@@ -333,7 +338,7 @@ def fit(retina, ramps, command, config, seen=None):
     the squares ``seen``, default all): ``(x, y, width, ok)`` (Python floats, a bool)."""
     l, fw, w_max = config.finger_length, config.finger_width, config.max_opening
     ds, dt, ws = _fit.pose_grid(w_max)
-    s, t, row, col = _fit._frame(float(w_max), float(l), float(fw))
+    s, t, row, col = _fit.frame(float(w_max), float(l), float(fw))
     h, w = retina.shape
     keys, abc = ramps
     c, sn = math.cos(command.theta), math.sin(command.theta)
@@ -466,7 +471,8 @@ def sheets(retina: np.ndarray, config: ReflexConfig = ReflexConfig(), seen=None)
                             empty_cells, regions,
                             zero_regions, zero_winner, membership,
                             GraspCommand(0.0, 0.0, 0.0, 0.0, strength, False))
-    retina = adapt(retina.astype(np.float64), config, xp=np)
+    if config.adapt:  # no dense float64 copy of the retina when the stage is off
+        retina = adapt(retina.astype(np.float64), config, xp=np)
     a, b = _detector_lists(retina, config)
     d, e, c = _concurrence_lists(a, b, config, shape)
     regions, zero_regions, zero_winner, membership, strength = _select(c, config, shape)

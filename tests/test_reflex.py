@@ -77,11 +77,12 @@ def test_detectors_equal_a_direct_numpy_convolution(seed):
     rng = np.random.default_rng(seed)
     img = (rng.random((24, 31)) * (rng.random((24, 31)) < 0.3)).astype(np.float32)
     k = kernels(CFG).astype(np.float64)
-    maps = _np_correlate(img.astype(np.float64), k.reshape(-1, *k.shape[2:])).reshape(8, 4, *img.shape)
+    s = tectum.sheets(img)
+    seen_by_cells = np.asarray(s.retina, np.float64)  # the detectors read the adapted retina (tectum.adapt)
+    maps = _np_correlate(seen_by_cells, k.reshape(-1, *k.shape[2:])).reshape(8, 4, *img.shape)
     w, l, g = CFG.max_opening, CFG.finger_length, CFG.inhibition
     a = maps[:, 0] / (w * l) * np.exp(-g * maps[:, 1])
     b = maps[:, 2] / (w * l / 2) * np.exp(-g * maps[:, 3])
-    s = tectum.sheets(img)
     np.testing.assert_allclose(np.asarray(s.a), a, atol=2e-6)
     np.testing.assert_allclose(np.asarray(s.b), b, atol=2e-6)
 

@@ -116,7 +116,7 @@ def test_bad_objects_raise(objects, message):
 
 
 def test_bad_shapes_raise():
-    with pytest.raises(ValueError, match="commands must be"):
+    with pytest.raises(ValueError, match="one command per trial"):
         grasp_trials([[BAR]], np.zeros((2, 4)))
     with pytest.raises(ValueError, match="engine"):
         grasp_trials([[BAR]], np.zeros((1, 4)), engine="bullet")
