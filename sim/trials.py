@@ -49,7 +49,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from . import world
 from ._quiet import import_mjx
 from .scenes import polygon_distance
-from tectum.hand import HAND, Hand
+from tectum.hand import HAND, Hand, HandDimensions
 from tectum.raster import check_polygon, polygon_area
 from tectum.shard import global_batch, local_rows
 
@@ -67,7 +67,7 @@ _BATCHED = ("body_inertia", "body_invweight0", "body_iquat", "body_mass", "body_
 
 
 @dataclasses.dataclass(frozen=True)
-class TrialConfig:
+class TrialConfig(HandDimensions):
     """The world and the protocol; hashable, every field static (it keys the compiled program).
 
     Lengths in cm, forces in N, masses in kg, times in s unless stated.
@@ -128,21 +128,6 @@ class TrialConfig:
                 raise ValueError(f"TrialConfig.{f.name} must be a finite number, got {v!r}")
             if v < 0 or (v == 0 and f.name not in _MAY_BE_ZERO):
                 raise ValueError(f"TrialConfig.{f.name} must be {'>= 0' if f.name in _MAY_BE_ZERO else '> 0'}, got {v!r}")
-
-    @property
-    def max_opening(self) -> float:
-        """``hand.max_opening``."""
-        return self.hand.max_opening
-
-    @property
-    def finger_length(self) -> float:
-        """``hand.finger_length``."""
-        return self.hand.finger_length
-
-    @property
-    def finger_width(self) -> float:
-        """``hand.finger_width``."""
-        return self.hand.finger_width
 
     @property
     def n_steps(self) -> int:

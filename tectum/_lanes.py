@@ -92,21 +92,6 @@ def orient_select(c, config: ReflexConfig):
     return regions, winner, membership, strength
 
 
-def _clear_each(retina, commands, config, seen, test):
-    """``test`` (e.g. ``tectum.height.clear``) of every candidate command: leaves ``[n, *lanes]``, returns
-    ``[n, *lanes]`` (one footprint program for all candidates, not one per candidate). ``retina`` is
-    what ``test`` reads: an array, or a tuple of arrays, ``[H, W, *lanes]``."""
-    shape = jax.tree_util.tree_leaves(retina)[0].shape
-    if seen is None:
-        seen = jnp.ones(shape, bool)
-    each = jax.vmap(test, in_axes=(None, 0, None, None))
-    if len(shape) == 2:
-        return each(retina, commands, config, seen)
-    if len(shape) != 3:
-        raise ValueError(f"the motor stage takes [H, W] or [H, W, lanes] retinas, got {shape}")
-    return jax.vmap(each, in_axes=(2, 1, None, 2), out_axes=1)(retina, commands, config, seen)
-
-
 def command_from_openings(retina, c, o_left, o_right, membership, strength, config, seen=None, test=None):
     """``tectum.motor.motor_command`` from each cell's d- and e-weighted mean openings instead of d and e,
     on sequences of per-orientation maps with a lane axis.
@@ -179,9 +164,4 @@ def command_from_openings(retina, c, o_left, o_right, membership, strength, conf
     sh_b, held_b = read(shift), read(held)
     cos_b, sin_b = jnp.asarray(cos)[kb], jnp.asarray(sin)[kb]
     best = finish(top, cos_b, sin_b, (jb + 0.5) - sin_b * sh_b, (ib + 0.5) + cos_b * sh_b, held_b)
-    if test is None:
-        return choose(averaged, best, retina, config, seen)
-    ok = _clear_each(retina, jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), averaged, best), config, seen, test)
-    ok_avg, ok_best = averaged.valid & ok[0], best.valid & ok[1]
-    out = jax.tree_util.tree_map(lambda a, b: jnp.where(ok_avg, a, jnp.where(ok_best, b, a)), averaged, best)
-    return out._replace(valid=ok_avg | ok_best)
+    return choose(averaged, best, retina, config, seen, test)

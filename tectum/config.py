@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from tectum.hand import HAND, Hand
+from tectum.hand import HAND, Hand, HandDimensions
 
 __all__ = ["ReflexConfig"]
 
@@ -35,7 +35,7 @@ def _concrete(value):
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
-class ReflexConfig:
+class ReflexConfig(HandDimensions):
     """Parameters of the grasp reflex; defaults are the paper's.
 
     Static fields fix array shapes (kernel sizes, map counts) and are part of the jit cache key; the
@@ -121,21 +121,6 @@ class ReflexConfig:
         if sp is not None and (sp.shape != (3,) or not np.all(np.isfinite(sp))):
             raise ValueError(f"start_pose is one finite (x, y, theta), shape (3,), got shape {sp.shape}: a sweep "
                              "over start poses replaces it inside the vmap (config.replace(start_pose=p))")
-
-    @property
-    def max_opening(self) -> float:
-        """``hand.max_opening``."""
-        return self.hand.max_opening
-
-    @property
-    def finger_length(self) -> float:
-        """``hand.finger_length``."""
-        return self.hand.finger_length
-
-    @property
-    def finger_width(self) -> float:
-        """``hand.finger_width``."""
-        return self.hand.finger_width
 
     @property
     def orientations(self):

@@ -58,7 +58,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from tectum.hand import clear
+from tectum.hand import clear, clear_each
 
 
 __all__ = ["edge_ramps", "fit", "fitted", "choose", "pose_grid", "STAND_OFFS", "SIDE_SHIFTS", "OPENINGS", "SAMPLES"]
@@ -219,27 +219,20 @@ def fitted(retina: jax.Array, commands, config, seen=None):
     return jax.vmap(each, in_axes=(0, 1, None, 2), out_axes=1)(ramps, commands, config, seen)
 
 
-def choose(averaged, best, retina, config, seen=None):
+def choose(averaged, best, retina, config, seen=None, test=None):
     """The averaged command fitted if it has a sound pose, else the region's most excited cell's
     fitted, else not valid. ``averaged``, ``best``: ``GraspCommand`` with leaves ``[*lanes]``.
 
-    With ``config.fit`` off (the default, until the fit meets issue 8's speed and soundness bounds) the
-    paper's bare command meets the footprint veto instead: the averaged command if the hand is clear
-    there (``tectum.hand.clear``), else the strongest cell's, else not valid."""
-    if not config.fit:
-        cands = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), averaged, best)
-        seen = jnp.ones(retina.shape, bool) if seen is None else seen
-        each = jax.vmap(clear, in_axes=(None, 0, None, None))  # [2] candidates, one footprint program
-        if retina.ndim == 2:
-            ok = each(retina, cands, config, seen)
-        else:  # [H, W, lanes]
-            ok = jax.vmap(each, in_axes=(2, 1, None, 2), out_axes=1)(retina, cands, config, seen)
-        ok_avg, ok_best = averaged.valid & ok[0], best.valid & ok[1]
-        out = jax.tree_util.tree_map(lambda a, b: jnp.where(ok_avg, a, jnp.where(ok_best, b, a)), averaged, best)
-        return out._replace(valid=ok_avg | ok_best)
+    With ``config.fit`` off (the default, until the fit meets issue 8's speed and soundness bounds), or
+    with a ``test`` of its own (the height reflex's), the bare command meets the footprint veto instead:
+    the averaged command if ``test`` (default ``tectum.hand.clear``) passes there, else the strongest
+    cell's, else not valid."""
     cands = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), averaged, best)
-    x, y, width, ok = fitted(retina, cands, config, seen)
-    cands = cands._replace(x=x, y=y, width=width)
+    if test is not None or not config.fit:
+        ok = clear_each(retina, cands, config, seen, test or clear)
+    else:
+        x, y, width, ok = fitted(retina, cands, config, seen)
+        cands = cands._replace(x=x, y=y, width=width)
     ok_avg, ok_best = averaged.valid & ok[0], best.valid & ok[1]
     out = jax.tree_util.tree_map(lambda v: jnp.where(ok_avg, v[0], jnp.where(ok_best, v[1], v[0])), cands)
     return out._replace(valid=ok_avg | ok_best)

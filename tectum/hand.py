@@ -26,7 +26,7 @@ import numpy as np
 
 from tectum.raster import rasterise
 
-__all__ = ["Hand", "HAND", "as_hand", "clear", "parts", "rect_polygon", "field_kernel", "footprint", "sound", "Footprint",
+__all__ = ["Hand", "HAND", "as_hand", "clear", "clear_each", "HandDimensions", "parts", "rect_polygon", "field_kernel", "footprint", "sound", "Footprint",
            "FINGER_TOL", "PALM_TOL", "SLOT_MIN", "INNER_MIN", "UNSEEN_TOL"]
 
 # Soundness tolerances, in retina squares of dark area. "Nearly empty": a finger or the palm may
@@ -74,6 +74,27 @@ class Hand:
 
     def replace(self, **changes) -> "Hand":
         return dataclasses.replace(self, **changes)
+
+
+
+class HandDimensions:
+    """Read-only views of ``self.hand``'s dimensions, for the configs that carry a ``Hand``
+    (``ReflexConfig``, ``TrialConfig``)."""
+
+    @property
+    def max_opening(self) -> float:
+        """``hand.max_opening``."""
+        return self.hand.max_opening
+
+    @property
+    def finger_length(self) -> float:
+        """``hand.finger_length``."""
+        return self.hand.finger_length
+
+    @property
+    def finger_width(self) -> float:
+        """``hand.finger_width``."""
+        return self.hand.finger_width
 
 
 HAND = Hand()  # the paper's hand
@@ -197,6 +218,21 @@ def clear(retina: jax.Array, command, config, seen=None) -> jax.Array:
     """The reflex's own veto: the hand of ``command`` would be sound on ``retina`` (``sound`` with
     the hand of ``config``, a ``ReflexConfig``, on the squares ``seen``)."""
     return sound(retina, command, config.hand, seen)
+
+
+def clear_each(retina, commands, config, seen=None, test=clear) -> jax.Array:
+    """``test`` (``clear``, or e.g. ``tectum.height.clear``) of every candidate command: leaves
+    ``[n, *lanes]``, returns ``[n, *lanes]`` (one footprint program for all candidates, not one per
+    candidate). ``retina`` is what ``test`` reads: an array, or a tuple of arrays, ``[H, W, *lanes]``."""
+    shape = jax.tree_util.tree_leaves(retina)[0].shape
+    if seen is None:
+        seen = jnp.ones(shape, bool)
+    each = jax.vmap(test, in_axes=(None, 0, None, None))
+    if len(shape) == 2:
+        return each(retina, commands, config, seen)
+    if len(shape) != 3:
+        raise ValueError(f"the motor stage takes [H, W] or [H, W, lanes] retinas, got {shape}")
+    return jax.vmap(each, in_axes=(2, 1, None, 2), out_axes=1)(retina, commands, config, seen)
 
 
 def sound(retina: jax.Array, command, hand: Hand = HAND, seen=None) -> jax.Array:
