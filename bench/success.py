@@ -25,13 +25,20 @@ the yardstick: ``graspable`` is the share of objects where it finds a sound pose
 is ``real``, kept out of ``all`` (issue 4's targets are on the drawn families). ``bench.real`` gives
 the per-object data and issue 8's Done-means on one split.
 
-Sensor sweep (``--sensors``, issue 14): instead of the baselines and trials, the reflex on every
-family's retinas as a camera gives them (``tectum.sim.scenes.perturb``: each model at each level of
-``sweep()``, then ``done_all``: noise, blur, table and gradient together at half their top levels), with
-the retina's adaptation stage (``adapted``, the default) and without it (``raw``,
-``ReflexConfig(adapt=False)``); soundness judged by ``tectum.hand.sound`` on the scene's clean
-retina (the true picture, not the one the reflex saw), ``clean`` the soundness on the clean retina
-itself. Trials are not run in this mode.
+Sensor sweep (``--sensors``, issue 14): instead of the baselines, the reflex on every family's
+retinas as a camera gives them (``tectum.sim.scenes.perturb``: each model at each level of ``sweep()``,
+then ``done_all``: noise, blur, table and gradient together at half their top levels), with the
+retina's adaptation stage (``adapted``, the default) and without it (``raw``,
+``ReflexConfig(adapt=False)``). Per condition and config: ``soundness`` judged on the clean scene (the
+true picture, not the one the reflex saw: ``tectum.hand.sound`` on the clean retina; the real
+objects' true shape, their clean retina's beside it as ``soundness_retina``), ``success`` of the
+command's native MuJoCo trial on the true scene (the adapted reflex's; ``--raw-trials`` the raw
+one's too, ``--no-trials`` none), and each rate's paired
+difference from the same config on the clean retina with its standard error (``*_delta_points``,
+``*_delta_se_points``); ``summary`` pools the drawn families and gives each real split alone.
+
+  python -m bench.success --sensors --n 24 --json bench/results/sensors_families.json
+  python -m bench.success --sensors --families urdf_train rgb_train --n 96 --json bench/results/sensors_real.json
 
 Compute per grasp (``bench.baselines.compute``): FLOPs from XLA's cost analysis of the one-scene
 program, and wall time per grasp measured here (commands computed in fixed chunks of ``--chunk``
@@ -119,54 +126,125 @@ def _commands(name, retina, key, cfg, chunk, exhaustive_chunk=4):
     return GraspCommand(*cmd), t
 
 
-def _sensor_sweep(families, a, rcfg):
-    """``--sensors``: soundness per family, perturbation and level, adapted and raw (module docstring);
-    the JSON is rewritten after every family."""
-    raw = rcfg.replace(adapt=False)
-    sweeps = sim_scenes.sweep() + [("done_all", 0.5, {m: max(sim_scenes.LEVELS[m]) / 2
-                                                      for m in ("noise", "blur", "table", "gradient")})]
+def _sensor_sweep(families, a, rcfg, tcfg):
+    """``--sensors``: soundness and trial success per family, perturbation and level, adapted and raw
+    (module docstring); the JSON is rewritten after every family."""
+    configs = {"adapted": rcfg, "raw": rcfg.replace(adapt=False)}
+    conditions = [("clean", None, {})] + sim_scenes.sweep() + [
+        ("done_all", 0.5, {m: max(sim_scenes.LEVELS[m]) / 2 for m in ("noise", "blur", "table", "gradient")})]
+    trials = not a.no_trials
+    tried = [k for k in configs if k == "adapted" or a.raw_trials]
     result = {"program": "bench.success --sensors", "machine": _common.machine(), "n_per_family": a.n,
-              "seed": a.seed, "levels": {k: list(v) for k, v in sim_scenes.LEVELS.items()},
-              "definitions": {"soundness": "tectum.hand.sound of the reflex's command on the clean retina "
-                                           "(invalid counts as unsound)",
+              "seed": a.seed, "trials": "native MuJoCo (tectum.sim.trials prepare/run/outcome)" if trials else None,
+              "levels": {k: list(v) for k, v in sim_scenes.LEVELS.items()},
+              "definitions": {"soundness": "the reflex's command (from the perturbed retina) sound on the clean "
+                                           "scene: tectum.hand.sound on the clean retina; on the real objects "
+                                           "their true shape (sim.objects.sound_on_shape), soundness_retina the "
+                                           "clean retina's; invalid counts as unsound",
+                              "success": "the command's grasp trial on the true scene succeeded (declined: fails)",
+                              "delta_points": "100 (rate - rate on the clean retina), same config, paired scenes",
+                              "delta_se_points": "its standard error, 100 sqrt(var(d) / n) over the paired "
+                                                 "per-scene differences d in {-1, 0, 1}",
                               "done_all": "noise, blur, table, gradient together at half their top levels"},
               "families": {}}
-    prog = _common.Progress(len(families) * (len(sweeps) + 1), "sensors")
-
-    def soundness(x, clean, cfg):
-        cmd = tectum_reflex(jnp.asarray(x), cfg)
-        ok, _ = _geometry(jnp.asarray(clean), cmd)
-        return float(np.mean(np.asarray(ok) & np.asarray(cmd.valid)))
+    prog = _common.Progress(len(families) * (len(conditions) + int(trials)), "sensors")
 
     for fi, fam in enumerate(families):
         if fam in REAL:
+            from bench import real
             from tectum.sim import objects as so
-            clean = np.stack([o.retina for o in so.load(fam, a.n, seed=a.seed)]).astype(np.float32)
+            objs = so.load(fam, a.n, seed=a.seed)
+            scenes = [o.scene for o in objs]
         else:
-            clean = np.stack([s.retina for s in sim_scenes.generate(fam, a.n, seed=a.seed * 1000 + fi)]).astype(np.float32)
-        out = {"n": len(clean), "clean": {"adapted": soundness(clean, clean, rcfg), "raw": soundness(clean, clean, raw)}}
-        prog.update(1, f"{fam}: clean")
-        for si, (model, level, kw) in enumerate(sweeps):
-            x = sim_scenes.perturb(clean, np.random.default_rng([a.seed, fi, si]), **kw)
-            out.setdefault(model, {})[str(level)] = {"adapted": soundness(x, clean, rcfg),
-                                                     "raw": soundness(x, clean, raw)}
-            prog.update(1, f"{fam}: {model} {level}")
+            scenes = sim_scenes.generate(fam, a.n, seed=a.seed * 1000 + fi)
+        clean = np.stack([sc.retina for sc in scenes]).astype(np.float32)
+        n = len(clean)
+        cmds, flags = [], {}
+        for si, (model, level, kw) in enumerate(conditions):
+            x = clean if model == "clean" else sim_scenes.perturb(clean, np.random.default_rng([a.seed, fi, si]), **kw)
+            for name, cfg in configs.items():
+                cmd = GraspCommand(*(np.asarray(v) for v in tectum_reflex(jnp.asarray(x), cfg)))
+                ok = np.asarray(_geometry(jnp.asarray(clean), cmd)[0]) & cmd.valid
+                f = {"soundness_retina": ok} if fam in REAL else {"soundness": ok}
+                if fam in REAL:
+                    f["soundness"] = real.sound_true(objs, cmd, cfg)
+                f["valid"] = np.asarray(cmd.valid, bool)
+                flags[(model, level, name)] = f
+                cmds.append(cmd)
+            prog.update(1, f"{fam}: {model} {level or ''}")
+        if trials:
+            keys = [key for key in flags if key[2] in tried]
+            sel = [cmds[i] for i, key in enumerate(flags) if key[2] in tried]
+            prog.update(0, f"{fam}: {len(sel) * n} native trials")
+            allc = GraspCommand(*(np.concatenate([getattr(c, k) for c in sel]) for k in GraspCommand._fields))
+            if fam in REAL:
+                res = real.trials(objs * len(sel), real.command_rows(allc), allc.valid, tcfg)["success"]
+            else:
+                res = _trials.run([sc.polygons for sc in scenes] * len(sel), allc, tcfg, engine="native",
+                                  workers=a.workers).success
+            for k, key in enumerate(keys):
+                flags[key]["success"] = np.asarray(res[k * n:(k + 1) * n], bool)
+            prog.update(1)
+        out = {"n": n}
+        for (model, level, name), f in flags.items():
+            base = flags[("clean", None, name)]
+            cell = {}
+            for k, v in f.items():
+                cell[k] = float(np.mean(v))
+                if k != "valid":
+                    d = v.astype(float) - base[k].astype(float)
+                    cell[k + "_delta_points"] = 100 * float(d.mean())
+                    cell[k + "_delta_se_points"] = 100 * float(d.std(ddof=1) / math.sqrt(n)) if n > 1 else None
+            slot = out.setdefault(model, {}) if model != "clean" else out
+            (slot.setdefault(str(level), {}) if model != "clean" else slot.setdefault("clean", {}))[name] = cell
         result["families"][fam] = out
+        result["summary"] = _sensor_summary(result)
         _common.write_json(a.json, result)
     prog.close()
     print(_sensor_table(result))
     return result
 
 
-def _sensor_table(result):
+def _sensor_summary(result):
+    """Per group (drawn families, each real split) and condition: the adapted reflex's rates and
+    deltas against its clean retina, pooled over scenes (weights n)."""
     fams = result["families"]
-    cols = ["clean"] + [f"{m} {lv}" for m, d in next(iter(fams.values())).items() if isinstance(d, dict)
-                        and m != "clean" for lv in d]
-    lines = ["soundness adapted/raw (n=%d a family)" % result["n_per_family"],
-             f"{'family':<12}" + "".join(f"{c:>16}" for c in cols)]
-    for f, r in fams.items():
-        cells = [r["clean"]] + [r[m][lv] for m, d in r.items() if isinstance(d, dict) and m != "clean" for lv in d]
-        lines.append(f"{f:<12}" + "".join(f"{c['adapted']:>8.3f}/{c['raw']:.3f}" for c in cells))
+    groups = {"families": [f for f in fams if f not in REAL]}
+    groups.update({f: [f] for f in fams if f in REAL})
+    out = {}
+    for g, members in groups.items():
+        if not members:
+            continue
+        ns = np.array([fams[f]["n"] for f in members], float)
+        rows = {}
+        for model, levels in fams[members[0]].items():
+            if not isinstance(levels, dict):
+                continue
+            for level, cell in ([("-", levels)] if model == "clean" else levels.items()):
+                for name in cell:
+                    cells = [(fams[f][model] if model == "clean" else fams[f][model][level])[name] for f in members]
+                    row = {}
+                    for k in cells[0]:
+                        if cells[0][k] is None:
+                            continue
+                        if k.endswith("_se_points"):  # independent families: SEs add in quadrature
+                            row[k] = float(np.sqrt(np.sum((ns * np.array([c[k] for c in cells])) ** 2)) / ns.sum())
+                        else:
+                            row[k] = float(np.average([c[k] for c in cells], weights=ns))
+                    rows[f"{model} {level} {name}"] = row
+        out[g] = {"n": int(ns.sum()), "rows": rows}
+    return out
+
+
+def _sensor_table(result):
+    lines = []
+    for g, r in result["summary"].items():
+        lines.append(f"[{g}] n={r['n']}: soundness (delta +- se, points) | success (delta +- se)")
+        for k, row in r["rows"].items():
+            s = row["soundness"], row.get("soundness_delta_points", 0), row.get("soundness_delta_se_points", 0)
+            t = (f"{row['success']:.3f} ({row['success_delta_points']:+.1f} +- {row['success_delta_se_points']:.1f})"
+                 if "success" in row else "-")
+            lines.append(f"  {k:<22} {s[0]:.3f} ({s[1]:+.1f} +- {s[2]:.1f}) | {t}")
     return "\n".join(lines)
 
 
@@ -288,6 +366,8 @@ def main(argv=None):
                    help="MJX trials per vmap inside lax.map (default: sim's on the CPU, the whole batch elsewhere)")
     p.add_argument("--sensors", action="store_true",
                    help="soundness under the camera models (tectum.sim.scenes.perturb), adapted and raw; no trials")
+    p.add_argument("--no-trials", action="store_true", help="--sensors: soundness only, no trials")
+    p.add_argument("--raw-trials", action="store_true", help="--sensors: trials of the raw reflex too")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", default="out/success.json")
     p.add_argument("--png", default=None, help="plot (default: the JSON path with .png)")
@@ -309,7 +389,7 @@ def main(argv=None):
     _common.use_cache()
     devices = _common.select_device(a.device)
     if a.sensors:
-        return _sensor_sweep(families, a, ReflexConfig())
+        return _sensor_sweep(families, a, ReflexConfig(), TrialConfig())
     engine = a.engine if a.engine != "auto" else ("native" if devices[0].platform == "cpu" else "mjx")
     png = a.png or (os.path.splitext(a.json)[0] + ".png" if a.json else None)
     rcfg, tcfg = ReflexConfig(), TrialConfig()

@@ -66,6 +66,15 @@ GREY_LOW, GREY_HIGH = 0.1, 0.2  # greyness G at which the soft threshold starts,
 OUTLIER = 0.25  # a square beyond its eight neighbours' range by more than this is pulled back
 MAX_BACKGROUND = 0.95  # the table level is capped here: no Weber gain beyond 20
 MEDIAN_RANGE, MEDIAN_STEPS = 0.4, 9  # bisection for the noise median: range, steps (to 8e-4)
+S0 = math.sqrt(1.0 / 12.0)  # an exact retina's edge spread: one square's box (its standard deviation)
+SQRT_PI = math.sqrt(math.pi)
+GRAD_FLOOR = 1e-12  # inside the gradient's square root: differentiable where the sheet is flat
+# the edge spread of the drawn families' blurred retinas over the blur's true spread (corners and
+# curved outlines widen it: 1.25 at a blur of 1 square, docs/measurements.md)
+SPREAD_BIAS = 1.25
+SIGMA_LOW, SIGMA_HIGH = 0.3, 0.4  # blur (squares) below which the optics are taken as exact, and full
+RL_RADIUS, RL_ITERATIONS = 3, 30  # Richardson-Lucy: the point spread's half-width (squares), steps
+RL_FLOOR = 1e-6  # the re-blurred estimate's floor in Richardson-Lucy's ratio
 # median |y - mean_3x3 y| of Gaussian noise of unit deviation: 0.6745 * sqrt(1 - 1/9)
 MAD_TO_SIGMA = 1.0 / (0.6745 * math.sqrt(8.0 / 9.0))
 
@@ -182,6 +191,64 @@ def soft_threshold(y, tau, xp=jnp):
     return xp.where(y >= 2 * tau, y, xp.clip(2 * (y - tau), 0.0, None))
 
 
+def edge_spread(y, xp=jnp):
+    """``s [*lanes]``: how far the edges of ``y [H, W, *lanes]`` spread, in squares,
+    ``sqrt(pi) sum y (1 - y) / sum |grad y|`` (central differences, the sheet's edge squares repeated).
+
+    For a straight edge of unit contrast blurred to ``Phi(x / s)`` the line integral of ``y (1 - y)``
+    across it is ``s / sqrt(pi)`` and that of ``|grad y|`` is 1, so the ratio is ``s`` whatever the
+    edges' length; an exact retina's edge is one square's box, ``s`` about ``S0``."""
+    p = _pad(xp, y, 1, mode="edge")
+    h, w = y.shape[:2]
+    gx = (p[1:h + 1, 2:w + 2] - p[1:h + 1, 0:w]) / 2
+    gy = (p[2:h + 2, 1:w + 1] - p[0:h, 1:w + 1]) / 2
+    g = xp.sqrt(gx * gx + gy * gy + GRAD_FLOOR)
+    return SQRT_PI * xp.sum(y * (1 - y), axis=(0, 1)) / xp.maximum(xp.sum(g - math.sqrt(GRAD_FLOOR), axis=(0, 1)), 1e-6)
+
+
+def blur_sigma(y, xp=jnp):
+    """The optics' point spread ``[*lanes]`` (standard deviation, squares) read from the edges: the
+    edge spread less an exact retina's (``S0``, in quadrature), over ``SPREAD_BIAS``; 0 below
+    ``SIGMA_LOW``, full from ``SIGMA_HIGH`` (an exact retina reads at most 0.27)."""
+    s = edge_spread(y, xp)
+    sigma = xp.sqrt(xp.maximum(s * s - S0 * S0, 0.0)) / SPREAD_BIAS
+    gate = xp.clip((sigma - SIGMA_LOW) / (SIGMA_HIGH - SIGMA_LOW), 0.0, 1.0)
+    return xp.where(sigma > SIGMA_LOW, gate * sigma, 0.0)
+
+
+def _gaussian(xp, f, taps):
+    """``f [H, W, *lanes]`` through the separable Gaussian of ``taps [2 RL_RADIUS + 1, *lanes]``, the
+    sheet's edge squares continued beyond it (the camera's view beyond the retina: table)."""
+    for axis in (0, 1):
+        p = _pad(xp, f, RL_RADIUS, (axis,), "edge")
+        n = f.shape[axis]
+        f = sum(taps[i] * _shifted(p, axis, i, n) for i in range(2 * RL_RADIUS + 1))
+    return f
+
+
+def deblur(y, sigma, xp=jnp):
+    """``y [H, W, *lanes]`` restored from a Gaussian point spread of ``sigma [*lanes]`` squares:
+    ``RL_ITERATIONS`` steps of Richardson-Lucy, ``f <- f K(y / K f)`` from ``f = y`` (non-negative,
+    darkness-preserving), clipped to [0, 1]; ``y`` itself where ``sigma`` is 0."""
+    sig = xp.maximum(sigma, 1e-3)
+    taps = xp.stack([xp.exp(-0.5 * (i / sig) ** 2) for i in range(-RL_RADIUS, RL_RADIUS + 1)])
+    taps = taps / xp.sum(taps, axis=0)
+
+    def step(_, f):
+        return f * _gaussian(xp, y / xp.maximum(_gaussian(xp, f, taps), RL_FLOOR), taps)
+
+    if xp is jnp:
+        restored = lambda: jax.lax.fori_loop(0, RL_ITERATIONS, step, y)
+        f = jax.lax.cond(jnp.any(sigma > 0), restored, lambda: y)
+    elif np.any(sigma > 0):
+        f = y
+        for i in range(RL_ITERATIONS):
+            f = step(i, f)
+    else:
+        return y
+    return xp.where(sigma > 0, xp.clip(f, 0.0, 1.0), y)
+
+
 def adapt(retina, config, xp=jnp):
     """The adapted retina: local object contrast in [0, 1] (module docstring: the model).
 
@@ -200,5 +267,7 @@ def adapt(retina, config, xp=jnp):
     lo, hi = _neighbours(xp, y)
     ramp = xp.clip((greyness(y, lo, xp) - GREY_LOW) / (GREY_HIGH - GREY_LOW), 0.0, 1.0)
     y = xp.where(y > hi + OUTLIER, hi, xp.where(y < lo - OUTLIER, lo, y))
-    tau = xp.maximum(config.noise_gain * noise_level(y, xp), config.grey_threshold * ramp)
-    return soft_threshold(y, tau, xp)
+    tau = config.noise_gain * noise_level(y, xp)
+    y = xp.where(tau > 0, 1.0 - soft_threshold(1.0 - soft_threshold(y, tau, xp), tau, xp), y)
+    y = deblur(y, blur_sigma(y, xp), xp)
+    return soft_threshold(y, config.grey_threshold * ramp, xp)

@@ -8,6 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from numpy.lib.stride_tricks import sliding_window_view
+from scipy import ndimage
 
 import tectum
 from tectum import adapt as A
@@ -53,10 +54,22 @@ def _oracle(r, config=CONFIG):
     dark = y > A.EDGE_EPS
     g = (dark & (y < 1 - A.EDGE_EPS) & (lo > A.EDGE_EPS)).sum() / max(dark.sum(), 1)
     y = np.where(y > hi + A.OUTLIER, hi, np.where(y < lo - A.OUTLIER, lo, y))
-    sigma = A.MAD_TO_SIGMA * np.median(np.abs(y - win(y, 1, np.mean)))
+    soft = lambda v, tau: np.where(v >= 2 * tau, v, np.clip(2 * (v - tau), 0, None))
+    tau = float(config.noise_gain) * A.MAD_TO_SIGMA * np.median(np.abs(y - win(y, 1, np.mean)))
+    if tau > 0:  # OFF and ON ends: the table to 0, a black interior to 1
+        y = 1 - soft(1 - soft(y, tau), tau)
+    gx, gy = (ndimage.correlate1d(y, [-0.5, 0, 0.5], axis=a, mode="nearest") for a in (1, 0))
+    spread = math.sqrt(math.pi) * (y * (1 - y)).sum() / max(np.hypot(gx, gy).sum(), 1e-6)
+    blur = math.sqrt(max(spread ** 2 - 1 / 12, 0)) / A.SPREAD_BIAS
+    blur *= np.clip((blur - A.SIGMA_LOW) / (A.SIGMA_HIGH - A.SIGMA_LOW), 0, 1)
+    if blur > 0:  # Richardson-Lucy with that point spread
+        psf = lambda v: ndimage.gaussian_filter(v, blur, mode="nearest", radius=A.RL_RADIUS)
+        f = y
+        for _ in range(A.RL_ITERATIONS):
+            f = f * psf(y / np.maximum(psf(f), A.RL_FLOOR))
+        y = np.clip(f, 0, 1)
     ramp = np.clip((g - A.GREY_LOW) / (A.GREY_HIGH - A.GREY_LOW), 0, 1)
-    tau = max(float(config.noise_gain) * sigma, float(config.grey_threshold) * ramp)
-    return np.where(y >= 2 * tau, y, np.clip(2 * (y - tau), 0, None))
+    return soft(y, float(config.grey_threshold) * ramp)
 
 
 def _camera(retinas, seed=0, **levels):
