@@ -243,7 +243,7 @@ def _select(c, config, shape):
 
 
 def _mean_opening(cells, index, n_c, opening):
-    """Per c cell: the firing-weighted mean opening of its d (or e) cells, as ``_safe_div``."""
+    """Per c cell: the firing-weighted mean opening of its d (or e) cells, as ``tectum._numerics.safe_div``."""
     num = np.bincount(index, cells["excitation"] * opening[cells["opening"]], n_c)
     den = np.bincount(index, cells["excitation"], n_c)
     return np.where(den > EPS, num / np.where(den > EPS, den, 1.0), 0.0)
