@@ -5,8 +5,10 @@
 Times ``tectum.reflex`` with ``ReflexConfig(adapt=True)`` (the default) and ``adapt=False`` (the
 paper's raw retina) on the same scenes (``sim.scenes`` families), at each batch size, in one run:
 the two programs are compiled apart (``lower().compile()``) and their repeats interleaved, so both see
-the same machine load; each figure is a median over repeats. Reports seconds per scene of each and
-their ratio (issue 14: at most 1.2 at batch). Writes JSON.
+the same machine load; each figure is a median over repeats. Two pools: the exact retinas
+(``clean``) and the same scenes as a camera gives them (``camera``: every sensor model at half its
+top level, ``sim.scenes.perturb``), where the stage's deblurring runs. Reports seconds per scene of
+each and their ratio (issue 14: at most 1.2 at batch). Writes JSON.
 """
 from __future__ import annotations
 
@@ -33,27 +35,34 @@ def main(argv=None) -> dict:
     from bench.reflex import scene_pool
 
     batches = [int(b) for b in a.batch_sizes.split(",")]
-    pool, source = scene_pool(min(max(batches), 1024), "sim")
+    from tectum.sim import scenes
+
+    clean, source = scene_pool(min(max(batches), 1024), "sim")
+    camera = scenes.perturb(clean, np.random.default_rng(14), **{m: max(v) / 2 for m, v in scenes.LEVELS.items()})
     configs = {"adapted": tectum.ReflexConfig(), "raw": tectum.ReflexConfig(adapt=False)}
     run = jax.jit(tectum.reflex)
     result = {"program": "bench.adapt", "machine": _common.machine(devices), "scenes": source,
-              "repeats": a.repeats, "batches": {}}
+              "camera": "every sensor model at half its top level", "repeats": a.repeats, "batches": {}}
     for bsz in batches:
-        x = jax.device_put(jnp.asarray(pool[np.arange(bsz) % len(pool)]), devices[0])
-        progs = {k: run.lower(x, c).compile() for k, c in configs.items()}
-        times = {k: [] for k in configs}
-        for k, c in configs.items():
-            jax.block_until_ready(progs[k](x, c))
-        for _ in range(a.repeats):
+        idx = np.arange(bsz) % len(clean)
+        xs = {name: jax.device_put(jnp.asarray(pool[idx]), devices[0]) for name, pool in
+              (("clean", clean), ("camera", camera))}
+        progs = {k: run.lower(xs["clean"], c).compile() for k, c in configs.items()}
+        out = result["batches"][str(bsz)] = {}
+        for name, x in xs.items():
+            times = {k: [] for k in configs}
             for k, c in configs.items():
-                t0 = time.perf_counter()
                 jax.block_until_ready(progs[k](x, c))
-                times[k].append(time.perf_counter() - t0)
-        per = {k: float(np.median(v)) / bsz for k, v in times.items()}
-        result["batches"][str(bsz)] = {"seconds_per_scene": per, "ratio": per["adapted"] / per["raw"]}
-        print(f"batch {bsz:>5}: adapted {1e6 * per['adapted']:9.1f} us/scene, raw {1e6 * per['raw']:9.1f}"
-              f" us/scene, ratio {per['adapted'] / per['raw']:.3f}", flush=True)
-        _common.write_json(a.json, result)
+            for i in range(a.repeats):  # interleaved, the order alternating (ABBA): drift cancels
+                for k in (list(configs) if i % 2 == 0 else list(configs)[::-1]):
+                    t0 = time.perf_counter()
+                    jax.block_until_ready(progs[k](x, configs[k]))
+                    times[k].append(time.perf_counter() - t0)
+            per = {k: float(np.median(v)) / bsz for k, v in times.items()}
+            out[name] = {"seconds_per_scene": per, "ratio": per["adapted"] / per["raw"]}
+            print(f"batch {bsz:>5} {name:>6}: adapted {1e6 * per['adapted']:9.1f} us/scene, raw "
+                  f"{1e6 * per['raw']:9.1f} us/scene, ratio {per['adapted'] / per['raw']:.3f}", flush=True)
+            _common.write_json(a.json, result)
     return result
 
 

@@ -8,7 +8,7 @@ adapts before the tectum sees anything: ganglion cells have a centre and an anta
 (Kuffler 1953, J. Neurophysiol. 16:37), their gain follows the local mean light so that they signal
 Weber contrast, not luminance (light adaptation: Shapley & Enroth-Cugell 1984, Prog. Retinal Res.
 3:263), and a contrast gain control sets how much of the signal counts (divisive normalisation,
-Carandini & Heeger 2012, Nat. Rev. Neurosci. 13:51). This stage models those three, in that order,
+Carandini & Heeger 2012, Nat. Rev. Neurosci. 13:51). This stage models those, in this order,
 on one retina ``[H, W, *lanes]`` (trailing lane axes are independent retinas):
 
   1. Surround: the local table level ``b``. The surround is large (``config.surround`` squares each
@@ -23,30 +23,48 @@ on one retina ``[H, W, *lanes]`` (trailing lane axes are independent retinas):
         y = clip((r - b) / (1 - b), 0, 1)
      which maps the table to 0 and a black object to 1 under any grey table or gradient (it inverts
      ``r = c + (1 - c) b`` for a black object of cover ``c``).
-  3. Contrast gain control: a soft threshold ``tau`` that removes what is not object contrast,
+  3. Contrast gain control, in the ON and OFF pathways (Schiller 1992, Trends Neurosci. 15:86): a
+     soft threshold ``tau`` at both ends of the range,
         y' = y where y >= 2 tau,   2 (y - tau) for tau <= y < 2 tau,   0 below tau
-     (continuous, the identity above ``2 tau``). ``tau`` is set by the retina's own statistics:
-        tau = max(noise_gain * sigma, soft_threshold * ramp(G)),
-     ``sigma`` the sensor noise, estimated robustly from the centre-surround residual
-     ``y - mean_3x3(y)`` (its median absolute value, scaled to a Gaussian's standard deviation), and
-     ``G`` the share of the dark squares that are grey (``EDGE_EPS < y < 1 - EDGE_EPS``) with no bright
-     square among their eight neighbours: on an exact retina every part-covered square lies on an
+     (continuous, the identity above ``2 tau``), applied to ``y`` (the OFF side: the table to 0) and
+     to ``1 - y`` (the ON side: a black object's interior to 1, where the sensor's clipping left
+     one-sided noise). ``tau = noise_gain * sigma``, ``sigma`` the sensor noise estimated robustly from
+     the centre-surround residual ``y - mean_3x3(y)`` (its median absolute value, scaled to a
+     Gaussian's standard deviation). Before it, a square darker (lighter) than all eight neighbours by
+     more than ``OUTLIER`` takes their maximum (minimum): a small centre field against its immediate
+     surround, which removes dead and stuck pixels and salt-and-pepper noise.
+  4. The eye's optics undone. Defocus spreads an edge over ``2 sigma_b`` squares and fills a narrow
+     gap between an object and a finger's place with grey, which the hand's footprint check reads
+     as object. A retina's centre-surround fields are matched to its own eye's optics and undo part
+     of their blur (Srinivasan, Laughlin & Dubs 1982, Proc. R. Soc. B 216:427; Atick & Redlich 1992,
+     Neural Comput. 4:196). Here the point spread is read from the edges themselves
+     (``edge_spread``: a straight Gaussian-blurred edge of unit contrast has ``sqrt(pi) int y (1 - y)
+     = sigma int |grad y|``; ``blur_sigma``) and, where it exceeds ``SIGMA_LOW`` squares, undone by
+     ``RL_ITERATIONS`` steps of Richardson-Lucy deconvolution (Richardson 1972, JOSA 62:55; Lucy
+     1974, AJ 79:745): ``f <- f K(y / K f)``, each step a divisive comparison of the input with the
+     re-blurred estimate (a centre-surround gain), non-negative and darkness-preserving (``deblur``).
+     A sharpening curve on each square alone (``Phi(k Phi^-1 y)``, exact for straight edges) was
+     tried first and restored less (docs/measurements.md: real objects, blur 1.0).
+  5. Grey beyond the edges that is left (shadows, haze): a last soft threshold
+     ``grey_threshold * ramp(G)``, ``G`` the share of the dark squares that are grey
+     (``EDGE_EPS < y < 1 - EDGE_EPS``) with no bright square among their eight neighbours (on the
+     Weber contrast, before the thresholds): on an exact retina every part-covered square lies on an
      edge and touches the table (``G`` at most 0.07 on every family), where defocus, shadows and haze
      spread grey over bands two or more squares wide (``G`` 0.2 to 0.6). ``ramp`` rises from 0 at
      ``GREY_LOW`` to 1 at ``GREY_HIGH``.
-     Before the threshold, a square darker (lighter) than all eight neighbours by more than
-     ``OUTLIER`` takes their maximum (minimum): a small centre field against its immediate surround,
-     which removes dead and stuck pixels and salt-and-pepper noise.
 
 On an exact retina (white table, exact darkness) the table level is 0, the contrast is the retina,
-sigma is 0 (most squares are table, whose residual is exactly 0), ``G`` lies below ``GREY_LOW`` and no
-square is an outlier: the stage is the identity, and the paper's reflex is unchanged.
+sigma is 0 (most squares are table, whose residual is exactly 0), the edges' spread reads below
+``SIGMA_LOW``, ``G`` lies below ``GREY_LOW`` and no square is an outlier: the stage is the identity
+(every step that would round is skipped by a ``where``), and the paper's reflex is unchanged.
 ``config.adapt = False`` skips the stage (the paper's raw retina).
 
 Cost: every filter is a few shifted slices of an edge-padded sheet: the 3 x 3 means two passes of
 three, the surround's minimum and maximum separable and by doubling (``ceil(log2 n) + 1`` slices per
 axis for a window of ``n``), so the stage costs a few dozen whole-sheet operations, against the
-detectors' hundreds. The same code runs on numpy (``xp=numpy``, the serial organisation's float64)
+detectors' hundreds. Richardson-Lucy costs about 900 more (30 steps of two separable 7-tap
+Gaussians); on JAX a ``lax.cond`` skips it for a batch where no retina is blurred (under ``vmap``,
+as in ``tectum.sheets``, both branches run). The same code runs on numpy (``xp=numpy``, the serial organisation's float64)
 and on ``jax.numpy`` (jitted, batched on lanes and differentiable in the retina almost everywhere).
 """
 from __future__ import annotations
@@ -57,7 +75,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["adapt", "background", "noise_level", "greyness", "soft_threshold",
+__all__ = ["adapt", "background", "noise_level", "greyness", "soft_threshold", "edge_spread", "blur_sigma",
+           "deblur", "S0", "SPREAD_BIAS", "SIGMA_LOW", "SIGMA_HIGH", "RL_RADIUS", "RL_ITERATIONS", "RL_FLOOR",
            "EDGE_EPS", "GREY_LOW", "GREY_HIGH", "OUTLIER", "MAX_BACKGROUND", "MAD_TO_SIGMA",
            "MEDIAN_RANGE", "MEDIAN_STEPS"]
 

@@ -19,7 +19,8 @@ CONFIG = tectum.ReflexConfig()
 FAMILIES = (*scenes.GRASPABLE, "two", "three", "too_wide")
 SEED = 14
 NUMPY_JAX_TOL = 1e-4  # float64 numpy against float32 JAX, darkness units
-ORACLE_TOL = 1e-2  # the noise median's bisection (MEDIAN_RANGE / 2**MEDIAN_STEPS) moves tau a little
+ORACLE_TOL = 1e-4  # float64 both; the stage's gradient floor (GRAD_FLOOR) moves the blur estimate by ~1e-5
+MEDIAN_BRACKET = A.MEDIAN_RANGE / 2 ** A.MEDIAN_STEPS  # the noise median's bisection
 
 
 def _clean(n_per_family=2):
@@ -55,7 +56,12 @@ def _oracle(r, config=CONFIG):
     g = (dark & (y < 1 - A.EDGE_EPS) & (lo > A.EDGE_EPS)).sum() / max(dark.sum(), 1)
     y = np.where(y > hi + A.OUTLIER, hi, np.where(y < lo - A.OUTLIER, lo, y))
     soft = lambda v, tau: np.where(v >= 2 * tau, v, np.clip(2 * (v - tau), 0, None))
-    tau = float(config.noise_gain) * A.MAD_TO_SIGMA * np.median(np.abs(y - win(y, 1, np.mean)))
+    # the noise: np.median against the stage's bisection (within its bracket), whose value goes on, so
+    # that the deconvolution below does not amplify the bisection's rounding
+    sigma = A.MAD_TO_SIGMA * np.median(np.abs(y - win(y, 1, np.mean)))
+    sigma_stage = float(A.noise_level(y, xp=np))
+    assert abs(sigma - sigma_stage) <= A.MAD_TO_SIGMA * MEDIAN_BRACKET, (sigma, sigma_stage)
+    tau = float(config.noise_gain) * sigma_stage
     if tau > 0:  # OFF and ON ends: the table to 0, a black interior to 1
         y = 1 - soft(1 - soft(y, tau), tau)
     gx, gy = (ndimage.correlate1d(y, [-0.5, 0, 0.5], axis=a, mode="nearest") for a in (1, 0))
@@ -173,3 +179,28 @@ def test_serial_equals_parallel_on_camera_retinas():
 def test_config_checks_surround():
     with pytest.raises(ValueError, match="surround"):
         tectum.ReflexConfig(surround=0)
+
+
+def test_grasp_command_line_reads_through_the_same_stage(tmp_path, capsys):
+    """``tectum grasp`` on a picture (a dark bar on a grey, shaded, defocused table, drawn by Pillow)
+    commands what the API's default reflex, adaptation on, commands on that picture's retina."""
+    import json
+
+    from PIL import Image, ImageDraw, ImageFilter
+
+    from tectum import cli
+    from tectum.image import load_retina
+
+    shade = np.linspace(150, 200, 400)[None, :, None] * np.ones((300, 400, 3))
+    im = Image.fromarray(shade.astype(np.uint8))
+    ImageDraw.Draw(im).polygon([(80, 120), (300, 100), (303, 130), (83, 150)], fill=(40, 40, 40))
+    pic = tmp_path / "bar.png"
+    im.filter(ImageFilter.GaussianBlur(2.0)).save(pic)
+    assert cli.main(["grasp", str(pic), "--size", "40", "--out", str(tmp_path)]) == 0
+    capsys.readouterr()
+    rec = json.loads((tmp_path / "bar_command.json").read_text())
+    img = load_retina(pic, 40)
+    cmd = tectum.reflex(img.retina, CONFIG, seen=img.seen)
+    assert rec["valid"] and bool(cmd.valid)
+    for k in ("x", "y", "theta", "width"):
+        assert rec[k] == pytest.approx(float(getattr(cmd, k)), abs=1e-4), k
