@@ -37,8 +37,8 @@ one's too, ``--no-trials`` none), and each rate's paired
 difference from the same config on the clean retina with its standard error (``*_delta_points``,
 ``*_delta_se_points``); ``summary`` pools the drawn families and gives each real split alone.
 
-  python -m bench.success --sensors --n 24 --json bench/results/sensors_families.json
-  python -m bench.success --sensors --families urdf_train rgb_train --n 96 --json bench/results/sensors_real.json
+  python -m bench.success --sensors --n 16 --json bench/results/sensors_families.json
+  python -m bench.success --sensors --families urdf_train --n 64 --json bench/results/sensors_urdf_train.json
 
 Compute per grasp (``bench.baselines.compute``): FLOPs from XLA's cost analysis of the one-scene
 program, and wall time per grasp measured here (commands computed in fixed chunks of ``--chunk``
