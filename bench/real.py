@@ -115,9 +115,10 @@ def _extent(obj):
     return sorted(float(v) for v in np.linalg.norm(np.diff(xy, axis=0), axis=1)[:2])
 
 
-def evaluate_chunk(objs, methods, key, rcfg, tcfg, engine="native"):
+def evaluate_chunk(objs, methods, key, rcfg, tcfg, engine="native", mjx=False):
     """Records (one dict an object) for ``objs``. Every trial of the chunk runs in one
-    ``sim.objects.grasp_trials`` call (an object's trials share its model config: one batch each)."""
+    ``sim.objects.grasp_trials`` call (one batch, one config: heights and masses per trial). With
+    ``mjx`` the same trials also run in MJX: each attempted trial's record gains ``held_mjx``."""
     hand = dict(max_opening=rcfg.max_opening, finger_length=rcfg.finger_length, finger_width=rcfg.finger_width)
     retina = np.stack([o.retina for o in objs]).astype(np.float32)
     recs = [{"name": o.name, "split": o.split, "area": o.area, "height": o.height, "mass": o.mass,
@@ -135,15 +136,20 @@ def evaluate_chunk(objs, methods, key, rcfg, tcfg, engine="native"):
         if m == "reflex":
             asks["reflex_forced"] = (rows, ~valid)  # the declined commands, tried anyway (calibration)
     kinds = list(asks)
-    t = trials(objs * len(kinds), np.concatenate([asks[k][0] for k in kinds]),
-               np.concatenate([asks[k][1] for k in kinds]), tcfg, engine)
+    all_rows, all_ask = np.concatenate([asks[k][0] for k in kinds]), np.concatenate([asks[k][1] for k in kinds])
+    t = trials(objs * len(kinds), all_rows, all_ask, tcfg, engine)
+    if mjx:
+        t["success_mjx"] = trials(objs * len(kinds), all_rows, all_ask, tcfg, "mjx")["success"]
     n = len(objs)
     out = {k: {f: v[j * n:(j + 1) * n] for f, v in t.items()} for j, k in enumerate(kinds)}
+    mj = lambda res, i: {"held_mjx": bool(res["success_mjx"][i])} if mjx else {}
     for i, (o, r, s) in enumerate(zip(objs, recs, search)):
         e = out["exhaustive_on_shape"]
         r["exhaustive_on_shape"] = {"sound": s.sound, "n_sound": s.n_sound, "command": s.command,
                                     "score": s.score, "held": bool(e["success"][i]), "lift": float(e["lift"][i]),
-                                    **(_held_part(o, s.command, rcfg) if s.sound else {})}
+                                    "blocked": bool(e["blocked"][i]), **(mj(e, i) if s.sound else {}),
+                                    **(_held_part(o, s.command, rcfg) if s.sound else {}),
+                                    **({"true_footprint": _true_footprint(o, s.command, hand)} if s.sound else {})}
         for m in methods:
             (ok_r, fp_r), shape_fp = fps[m]
             sf, valid, res = shape_fp[i], bool(cmds[m].valid[i]), out[m]
@@ -152,11 +158,19 @@ def evaluate_chunk(objs, methods, key, rcfg, tcfg, engine="native"):
                     "retina_footprint": {k: float(getattr(fp_r, k)[i]) for k in fp_r._fields},
                     "true_footprint": {k: float(getattr(sf, k)[0]) for k in ("slot", "inner", "left", "right", "palm")},
                     "sound_true_ignoring_valid": bool(sf.sound[0]),
-                    "held": bool(res["success"][i]), "lift": float(res["lift"][i]), "blocked": bool(res["blocked"][i])}
+                    "held": bool(res["success"][i]), "lift": float(res["lift"][i]), "blocked": bool(res["blocked"][i]),
+                    **(mj(res, i) if valid and np.all(np.isfinite(asks[m][0][i])) else {})}
         f = out.get("reflex_forced")
         if f is not None and asks["reflex_forced"][1][i] and np.all(np.isfinite(asks["reflex"][0][i])):
-            r["reflex_forced"] = {"held": bool(f["success"][i]), "lift": float(f["lift"][i]), "blocked": bool(f["blocked"][i])}
+            r["reflex_forced"] = {"held": bool(f["success"][i]), "lift": float(f["lift"][i]), "blocked": bool(f["blocked"][i]),
+                                  **mj(f, i)}
     return recs
+
+
+def _true_footprint(obj, command, hand):
+    """Object area (squares) under each part of the hand at ``command`` [4], on the true shape."""
+    fp = so.sound_on_shape(obj, np.asarray(command, float)[None], **hand)
+    return {k: float(getattr(fp, k)[0]) for k in ("slot", "inner", "left", "right", "palm")}
 
 
 def _rate(mask, of):
@@ -195,6 +209,159 @@ def summarise(records, methods):
         out["done_means"] = {k: {"value": rf[k]["rate"], "target": t,
                                  "met": rf[k]["rate"] is not None and rf[k]["rate"] >= t} for k, t in TARGETS.items()}
     return out
+
+
+def _trial_list(result):
+    """``[(record index, kind, command [4], stored held)]``: every trial ``result`` attempted (the
+    exhaustive pose of a graspable object, each method's issued command, the reflex's forced one)."""
+    out = []
+    for i, r in enumerate(result["records"]):
+        if r["exhaustive_on_shape"]["sound"]:
+            out.append((i, "exhaustive_on_shape", r["exhaustive_on_shape"]["command"], r["exhaustive_on_shape"]["held"]))
+        for m in result["methods"]:
+            if r[m]["valid"] and np.all(np.isfinite(r[m]["command"])):
+                out.append((i, m, r[m]["command"], r[m]["held"]))
+        if "reflex_forced" in r:
+            out.append((i, "reflex_forced", r["reflex"]["command"], r["reflex_forced"]["held"]))
+    return out
+
+
+def agreement(result, tcfg=TrialConfig(), time_box=None, path=None, chunk=32):
+    """MJX against native MuJoCo on the very trials of a finished ``bench.real`` run (its stored
+    commands, each object reloaded from its name and seed): both engines run every attempted trial
+    afresh (``sim.objects.grasp_trials``: one config, one compiled MJX program for every object), and
+    the fresh native outcome is compared with the stored one too (the run is deterministic). Results
+    are written to ``path`` after every ``chunk`` trials."""
+    todo = _trial_list(result)
+    cache = {}
+    out = {"program": "bench.real --agreement", "machine": _common.machine(), "split": result["split"],
+           "seed": result["seed"], "source_elapsed_s": result.get("elapsed_s"), "trials": []}
+    t0 = time.perf_counter()
+    for start in range(0, len(todo), chunk):
+        part = todo[start:start + chunk]
+        objs = []
+        for i, _, _, _ in part:
+            r = result["records"][i]
+            if i not in cache:
+                cache[i] = so.load_object(r["split"], r["name"], result["seed"], cell=result.get("cell_cm", 1.0))
+            objs.append(cache[i])
+        rows = np.array([c for _, _, c, _ in part], float)
+        tn = time.perf_counter()
+        nat = so.grasp_trials(objs, rows, tcfg, engine="native")
+        tm = time.perf_counter()
+        mj = so.grasp_trials(objs, rows, tcfg, engine="mjx")
+        te = time.perf_counter()
+        for k, (i, kind, c, stored) in enumerate(part):
+            out["trials"].append({"name": result["records"][i]["name"], "kind": kind, "command": list(map(float, c)),
+                                  "stored": bool(stored), "native": bool(nat.success[k]), "mjx": bool(mj.success[k]),
+                                  "lift_native": float(nat.lift[k]), "lift_mjx": float(mj.lift[k]),
+                                  "mjx_overflow": bool(mj.overflow[k]), "mjx_stable": bool(mj.stable[k])})
+        out.setdefault("seconds", {"native": 0.0, "mjx": 0.0})
+        out["seconds"]["native"] += tm - tn
+        out["seconds"]["mjx"] += te - tm
+        tr = out["trials"]
+        agree = np.array([t["native"] == t["mjx"] for t in tr])
+        out["summary"] = {"n": len(tr), "of_planned": len(todo),
+                          "mjx_agrees_with_native": _rate(agree, np.ones_like(agree)),
+                          "native_reproduces_stored": _rate(np.array([t["native"] == t["stored"] for t in tr]), np.ones_like(agree)),
+                          "held_native": _rate(np.array([t["native"] for t in tr]), np.ones_like(agree)),
+                          "held_mjx": _rate(np.array([t["mjx"] for t in tr]), np.ones_like(agree)),
+                          "mjx_overflow": int(sum(t["mjx_overflow"] for t in tr)),
+                          "by_kind": {k: _rate(np.array([t["native"] == t["mjx"] for t in tr if t["kind"] == k]),
+                                               np.ones(sum(t["kind"] == k for t in tr), bool))
+                                      for k in sorted({t["kind"] for t in tr})}}
+        out["elapsed_s"] = time.perf_counter() - t0
+        if path:
+            _common.write_json(path, out)
+        if time_box and time.perf_counter() - t0 > time_box:
+            out["stopped"] = f"time box {time_box} s passed after {len(tr)} of {len(todo)} trials"
+            break
+    if path:
+        _common.write_json(path, out)
+    return out
+
+
+# Bins of the true shape's object area under the more covered finger (squares; a default finger is
+# 5 squares, CONVENTIONS.md allows 6% = 0.3): where does physics stop agreeing with the judge?
+OVERLAP_BINS = (0.0, 1e-3, 0.02, 0.05, 0.1, 0.2, 0.3, np.inf)
+
+
+def calibration(result, rcfg=ReflexConfig()):
+    """The reflex's calibration against physics, and the judge's, from a ``bench.real`` run:
+
+    reflex    issued / declined against held / failed in native trials (a declined command forced
+              into a trial says whether it would have held), by the veto's cause (``_why``).
+    judge     every attempted trial of every method (and the exhaustive poses), by whether it is sound
+              on the true shape (CONVENTIONS.md's fractions) and by how much object the fingers and
+              the palm cover: the share held in physics. This is what a footprint threshold should be
+              calibrated against.
+    """
+    recs = result["records"]
+    hand = dict(max_opening=rcfg.max_opening, finger_length=rcfg.finger_length, finger_width=rcfg.finger_width)
+    v = np.array([r["reflex"]["valid"] for r in recs], bool)
+    h = np.array([r["reflex"]["held"] for r in recs], bool)
+    forced = np.array([r.get("reflex_forced", {}).get("held", False) for r in recs], bool)
+    g = np.array([r["exhaustive_on_shape"]["sound"] for r in recs], bool)
+    rep = {"n": len(recs), "reflex": {
+        "issued_held": int(np.sum(v & h)), "issued_failed": int(np.sum(v & ~h)),
+        "declined_would_hold": int(np.sum(~v & forced)), "declined_would_fail": int(np.sum(~v & ~forced)),
+        "withheld_would_hold": _rate(forced & ~v, ~v), "issued_fails": _rate(~h & v, v),
+        "declined_would_hold_on_graspable": _rate(forced & ~v & g, ~v & g),
+        "declined_but_exhaustive_pose_held": _rate(~v & np.array([r["exhaustive_on_shape"]["held"] for r in recs]), ~v),
+        "by_cause": {}}}
+    from collections import Counter
+    for cause, n in Counter(_why(r) if not (r["reflex"]["valid"] and r["reflex"]["held"]) else "issued, held"
+                            for r in recs).most_common():
+        rep["reflex"]["by_cause"][cause] = n
+    rows = []  # (finger cover, palm cover, sound on the true shape, held, kind)
+    for r in recs:
+        e = r["exhaustive_on_shape"]
+        if e["sound"]:
+            fp = e.get("true_footprint")
+            if fp is None:  # records from before the footprint was stored: the object reloads exactly
+                obj = so.load_object(r["split"], r["name"], result["seed"], cell=result.get("cell_cm", 1.0))
+                fp = e["true_footprint"] = _true_footprint(obj, e["command"], hand)
+            rows.append((max(fp["left"], fp["right"]), fp["palm"], True, e["held"], "exhaustive_on_shape"))
+        for m in result["methods"]:
+            x = r[m]
+            if x["valid"] and np.all(np.isfinite(x["command"])):
+                fp = x["true_footprint"]
+                rows.append((max(fp["left"], fp["right"]), fp["palm"], x["sound_true"], x["held"], m))
+        if "reflex_forced" in r:
+            fp = r["reflex"]["true_footprint"]
+            rows.append((max(fp["left"], fp["right"]), fp["palm"], r["reflex"]["sound_true_ignoring_valid"],
+                         r["reflex_forced"]["held"], "reflex_forced"))
+    finger, palm, sound, held = (np.array([x[k] for x in rows]) for k in range(4))
+    sound, held = sound.astype(bool), held.astype(bool)
+    rep["judge"] = {"trials": len(rows), "sound_held": _rate(held, sound), "unsound_held": _rate(held, ~sound),
+                    "finger_cover_bins": [], "sound_finger_cover_bins": []}
+    for lo, hi in zip(OVERLAP_BINS[:-1], OVERLAP_BINS[1:]):
+        in_bin = (finger >= lo) & (finger < hi)
+        rep["judge"]["finger_cover_bins"].append({"from": lo, "to": hi, **_rate(held, in_bin & (palm < 1e-3))})
+        rep["judge"]["sound_finger_cover_bins"].append({"from": lo, "to": hi, **_rate(held, in_bin & sound)})
+    return rep
+
+
+def calibration_markdown(result, rep) -> str:
+    c, j = rep["reflex"], rep["judge"]
+    f = lambda x: f"{x['count']}/{x['of']}" + (f" ({x['rate']:.2f})" if x["rate"] is not None else "")
+    lines = [f"### {result['split']}: {rep['n']} objects (reflex {result.get('reflex_config', 'default')})", "",
+             "| reflex | held in physics | failed in physics |", "|---|---|---|",
+             f"| issued | {c['issued_held']} | {c['issued_failed']} |",
+             f"| declined (forced into a trial) | {c['declined_would_hold']} | {c['declined_would_fail']} |", "",
+             f"- withheld a command that would have held: {f(c['withheld_would_hold'])} of declined; on graspable "
+             f"objects {f(c['declined_would_hold_on_graspable'])}; declined where the exhaustive pose held: "
+             f"{f(c['declined_but_exhaustive_pose_held'])}",
+             f"- issued a command that failed: {f(c['issued_fails'])} of issued", "",
+             "| outcome, by cause | objects |", "|---|---|"]
+    lines += [f"| {k} | {n} |" for k, n in c["by_cause"].items()]
+    lines += ["", f"The judge (CONVENTIONS.md on the true shape) against physics, {j['trials']} attempted trials "
+              f"(every method, the exhaustive poses, the forced reflex commands): sound held {f(j['sound_held'])}, "
+              f"unsound held {f(j['unsound_held'])}.", "",
+              "| object under the more covered finger (squares) | held, palm clear | held, sound |", "|---|---|---|"]
+    for a, b in zip(j["finger_cover_bins"], j["sound_finger_cover_bins"]):
+        lines.append(f"| [{a['from']:g}, {a['to']:g}) | {f(a)} | {f(b)} |")
+    return "\n".join(lines)
 
 
 def _features(rec, result, rcfg=ReflexConfig()):
@@ -319,7 +486,30 @@ def main(argv=None):
     p.add_argument("--modes", nargs="+", metavar="JSON", default=None,
                    help="print the failure modes (markdown) of finished runs' JSON and exit")
     p.add_argument("--figure", default=None, metavar="PNG", help="with --modes: draw the first JSON's objects here")
+    p.add_argument("--fit", action="store_true", help="the reflex with ReflexConfig(fit=True) (tectum.fit)")
+    p.add_argument("--mjx", action="store_true", help="also run every attempted trial in MJX (held_mjx)")
+    p.add_argument("--agreement", metavar="JSON", default=None,
+                   help="rerun a finished run's trials in native MuJoCo and MJX; write the agreement to --json")
+    p.add_argument("--calibration", nargs="+", metavar="JSON", default=None,
+                   help="print the calibration report (markdown) of finished runs; with --json also write it as JSON")
     a = p.parse_args(argv)
+    if a.calibration:
+        import json
+        reps, text = {}, []
+        for path in a.calibration:
+            res = json.load(open(path))
+            reps[path] = calibration(res)
+            text.append(calibration_markdown(res, reps[path]))
+        print("\n\n".join(text))
+        if a.json != p.get_default("json"):
+            _common.write_json(a.json, {"program": "bench.real --calibration", "reports": reps})
+        return reps
+    if a.agreement:
+        import json
+        _common.use_cache()
+        out = agreement(json.load(open(a.agreement)), time_box=a.time_box, path=a.json)
+        print(out["summary"])
+        return out
     if a.modes and a.figure:
         import json
         figure(json.load(open(a.modes[0])), a.figure)
@@ -331,12 +521,13 @@ def main(argv=None):
     _common.use_cache()
     if "reflex" in a.methods:
         a.methods = ["reflex"] + [m for m in a.methods if m != "reflex"]
-    rcfg, tcfg = ReflexConfig(), TrialConfig()
+    rcfg, tcfg = ReflexConfig(fit=a.fit), TrialConfig()
     key = jax.random.PRNGKey(a.seed)
     names = so.names(a.split)
     order = np.random.default_rng(a.seed).permutation(len(names))[:a.n]
     result = {"program": "bench.real", "machine": _common.machine(), "split": a.split, "seed": a.seed,
               "cell_cm": a.cell, "engine": a.engine, "methods": a.methods, "n_requested": a.n,
+              "reflex_config": "fit" if a.fit else "default", "mjx": a.mjx,
               "definitions": {
                   "graspable": "exhaustive_on_shape finds a pose sound on the true shape (CONVENTIONS.md: fingers and "
                                "palm <= 6% covered, slot >= 20%, inner half >= 4%, hand on the retina)",
@@ -359,7 +550,7 @@ def main(argv=None):
                 continue
             objs.append(obj)
         if objs:
-            result["records"] += evaluate_chunk(objs, a.methods, jax.random.fold_in(key, start), rcfg, tcfg, a.engine)
+            result["records"] += evaluate_chunk(objs, a.methods, jax.random.fold_in(key, start), rcfg, tcfg, a.engine, a.mjx)
         result["summary"] = summarise(result["records"], a.methods)
         result["elapsed_s"] = time.perf_counter() - t0
         _common.write_json(a.json, result)

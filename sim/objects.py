@@ -444,34 +444,34 @@ def trial_config(obj: RealObject, base=None):
     return base.replace(height=float(obj.height), density=float(obj.mass * 1e3 / prism))
 
 
-def grasp_trials(objects: Sequence[RealObject], commands, config=None, engine: str = "native"):
+def grasp_trials(objects: Sequence[RealObject], commands, config=None, engine: str = "native", **kwargs):
     """``tectum.sim.trials.grasp_trials`` on real objects, one trial an object, each with its own height
-    and mass (``trial_config``); trials of equal configs run as one batch.
+    and mass, all in one batch of one config (so one compiled MJX program serves every object: heights
+    and masses enter the models' batched fields through ``levels`` and ``masses``). An object's rings
+    are prisms of its true height sharing its mass by area (the density of ``trial_config``); the
+    models equal ``trial_config``'s.
 
     Args:
       objects: ``n`` ``RealObject``.
       commands: ``[n, 4]`` (x, y, theta, width) or a ``GraspCommand`` with leaves ``[n]``.
-      config: the base ``TrialConfig``.
+      config: the base ``TrialConfig`` (its ``height`` and ``density`` are not used).
+      engine, kwargs: as ``tectum.sim.trials.grasp_trials`` (``threads``, ``devices``, ``batch``, ...).
     Returns:
       ``TrialResult`` ``[n]``.
     """
-    from .trials import TrialResult, grasp_trials as trials
+    from tectum import GraspCommand
+
+    from .trials import TrialConfig, grasp_trials as trials
 
     cmd, valid = _as_rows(commands, len(objects))
-    groups: dict = {}
-    for i, o in enumerate(objects):
-        groups.setdefault(trial_config(o, config), []).append(i)
-    out = None
-    for cfg, idx in groups.items():
-        from tectum import GraspCommand
-        sub = GraspCommand(*(cmd[idx, k] for k in range(4)), np.zeros(len(idx)), valid[idx])
-        res = trials([objects[i].polygons for i in idx], sub, cfg, engine=engine)
-        if out is None:
-            out = {f: np.zeros((len(objects),) + np.shape(getattr(res, f))[1:], np.asarray(getattr(res, f)).dtype)
-                   for f in TrialResult._fields}
-        for f in TrialResult._fields:
-            out[f][idx] = getattr(res, f)
-    return TrialResult(**out)
+    config = TrialConfig() if config is None else config
+    levels, masses = [], []
+    for o in objects:
+        area = np.array([polygon_area(p) for p in o.polygons])
+        levels.append([(0.0, float(o.height))] * len(area))
+        masses.append(float(o.mass) * area / area.sum())
+    sub = GraspCommand(*(cmd[:, k] for k in range(4)), np.zeros(len(objects)), valid)
+    return trials([o.polygons for o in objects], sub, config, engine=engine, levels=levels, masses=masses, **kwargs)
 
 
 def _as_rows(commands, n):

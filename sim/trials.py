@@ -201,6 +201,23 @@ def _check_levels(levels, objects, cfg):
     return out
 
 
+def _check_masses(masses, objects):
+    """Validated kg per object per trial (None: every prism of ``config.density``)."""
+    if masses is None:
+        return None
+    if len(masses) != len(objects):
+        raise ValueError(f"{len(masses)} entries of masses for {len(objects)} trials")
+    out = []
+    for n, (ms, polys) in enumerate(zip(masses, objects)):
+        ms = np.asarray(ms, np.float64).reshape(-1)
+        if len(ms) != len(polys):
+            raise ValueError(f"trial {n}: {len(ms)} masses for {len(polys)} objects")
+        if not np.all(np.isfinite(ms)) or np.any(ms <= 0):
+            raise ValueError(f"trial {n}: masses are positive kg, got {ms.tolist()}")
+        out.append(ms)
+    return out
+
+
 def _check_objects(objects, cfg, stacked=None):
     """Validated polygons per trial, or ``ValueError`` naming the trial. ``stacked(n, i, j)``: objects
     ``i`` and ``j`` of trial ``n`` may overlap (one rests on the other)."""
@@ -297,16 +314,17 @@ def _controls(cmd, cfg, z_start, z_grip=None):
 
 def _build_one(job):
     """The model of one trial, its objects' boxes cut along the grip angle ``theta``."""
-    polys, cfg, theta, levels = job
-    m = world.build(polys, cfg, theta, levels)
+    polys, cfg, theta, levels, masses = job
+    m = world.build(polys, cfg, theta, levels, masses)
     m.geom_sameframe[:] = 0  # keep this trace-time flag equal across scenes; it only saves work
     return m
 
 
-def _build(objects, thetas, cfg, workers=1, levels=None):
+def _build(objects, thetas, cfg, workers=1, levels=None, masses=None):
     """One model per trial; ``workers > 1`` builds them in that many spawned processes (~80 ms a scene)."""
     levels = [None] * len(objects) if levels is None else levels
-    jobs = [(polys, cfg, float(t), lv) for polys, t, lv in zip(objects, thetas, levels)]
+    masses = [None] * len(objects) if masses is None else masses
+    jobs = [(polys, cfg, float(t), lv, ms) for polys, t, lv, ms in zip(objects, thetas, levels, masses)]
     if workers > 1 and len(jobs) > 8:
         import multiprocessing as mp
 
@@ -354,7 +372,8 @@ class RawTrials(NamedTuple):
     z_close: np.ndarray
 
 
-def prepare(objects, commands, config: TrialConfig = TrialConfig(), workers: int = 1, levels=None) -> TrialSetup:
+def prepare(objects, commands, config: TrialConfig = TrialConfig(), workers: int = 1, levels=None,
+            masses=None) -> TrialSetup:
     """Check a batch of trials and build what stepping needs.
 
     Args:
@@ -370,6 +389,9 @@ def prepare(objects, commands, config: TrialConfig = TrialConfig(), workers: int
       levels: per trial, ``(base, top)`` cm per object (default ``(0, config.height)`` each): prisms
         of their own heights; an object with ``base > 0`` rests on the object before it (its polygon
         inside that one's, ``config.supports`` >= its index). The hand starts above the tallest top.
+      masses: per trial, kg per object (default: ``config.density`` times each prism's volume). With
+        ``levels``, objects of their own heights and masses (real objects, ``sim.objects``) share one
+        config and so one compiled MJX program: heights and masses enter only batched model fields.
     Returns:
       ``TrialSetup``; a declined command (``valid=False``), a non-finite one or one whose width is
       outside ``(0, max_opening]`` is not attempted: no model, never simulated.
@@ -382,10 +404,12 @@ def prepare(objects, commands, config: TrialConfig = TrialConfig(), workers: int
     stacked = None if raw_levels is None else (lambda n, i, j: n < len(raw_levels) and j < len(raw_levels[n]) and raw_levels[n][j, 0] > 0)
     objects = _check_objects(objects, cfg, stacked)
     levels = _check_levels(levels, objects, cfg)
+    masses = _check_masses(masses, objects)
     cmd, attempted, z = _commands(commands, len(objects), cfg)
     index = np.flatnonzero(attempted)
     models = _build([objects[i] for i in index], cmd[index, 2], cfg, workers,
-                    None if levels is None else [levels[i] for i in index])
+                    None if levels is None else [levels[i] for i in index],
+                    None if masses is None else [masses[i] for i in index])
     start = [_z_start(cfg, None if levels is None else levels[i][:, 1].max()) for i in index]
     nq = models[0].nq if models else 0
     qpos = (np.stack([_initial_qpos(m, cmd[i], cfg, z0) for m, i, z0 in zip(models, index, start)]) if models
@@ -441,12 +465,12 @@ def outcome(setup: TrialSetup, raw: RawTrials) -> TrialResult:
 
 def grasp_trials(objects, commands, config: TrialConfig = TrialConfig(), engine: str = "mjx", *,
                  threads: int = 2, devices=None, workers: int = 1, batch: int | None = None,
-                 levels=None) -> TrialResult:
+                 levels=None, masses=None) -> TrialResult:
     """Run one grasp trial per (objects, command): ``outcome(setup, run(setup, engine))`` with
     ``setup = prepare(objects, commands, config)``.
 
     Args:
-      objects, commands, config, workers, levels: as ``prepare``.
+      objects, commands, config, workers, levels, masses: as ``prepare``.
       engine, threads, devices, batch: as ``run``.
     Returns:
       ``TrialResult`` of numpy arrays ``[n]``.
@@ -456,7 +480,7 @@ def grasp_trials(objects, commands, config: TrialConfig = TrialConfig(), engine:
     """
     if engine not in ("mjx", "native"):
         raise ValueError(f"engine must be 'mjx' or 'native', got {engine!r}")
-    setup = prepare(objects, commands, config, workers, levels)
+    setup = prepare(objects, commands, config, workers, levels, masses)
     return outcome(setup, run(setup, engine, threads=threads, devices=devices, batch=batch))
 
 

@@ -221,17 +221,19 @@ def _support_bit(i):
     return 8 << (i - 1)
 
 
-def _add_object(spec, i, polygon, cfg, grip=None, level=None):
+def _add_object(spec, i, polygon, cfg, grip=None, level=None, mass=None):
     """Free body ``obj{i}`` at the polygon's centroid, its prism from ``level = (base, top)`` cm above
-    the table (default ``(0, cfg.height)``); None parks a unit cube off-table. With ``cfg.supports``,
+    the table (default ``(0, cfg.height)``), of ``mass`` kg (default: ``cfg.density`` times the
+    prism's volume; either way the inertia is the uniform prism's); None parks a unit cube off-table. With ``cfg.supports``,
     the feet of slot ``1 <= i <= cfg.supports`` also touch slot ``i - 1``'s boxes (a body resting on
     the one before it), and that slot's boxes are touched by them."""
     if polygon is None:
-        polygon, grip, level = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float) + [-_PARK / CM * (i + 1), -_PARK / CM], None, None
+        polygon, grip, level, mass = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float) + [-_PARK / CM * (i + 1), -_PARK / CM], None, None, None
     base, top = (0.0, cfg.height) if level is None else (float(level[0]), float(level[1]))
     tall = top - base
     polygon = np.ascontiguousarray(polygon, np.float64)
-    mass, c, inertia = prism_inertia(polygon, tall, cfg.density)
+    density = cfg.density if mass is None else float(mass) * 1e3 / (polygon_area(polygon) * tall)  # g/cm^3
+    mass, c, inertia = prism_inertia(polygon, tall, density)
     body = spec.worldbody.add_body(name=f"obj{i}", pos=[c[0] * CM, c[1] * CM, base * CM])
     body.add_freejoint()
     body.explicitinertial = True
@@ -286,7 +288,7 @@ def _add_hand(spec, cfg):
             a.forcelimited, a.forcerange = True, [-cfg.press_force, cfg.press_force]
 
 
-def build(objects, cfg, grip: float | None = None, levels=None) -> mujoco.MjModel:
+def build(objects, cfg, grip: float | None = None, levels=None, masses=None) -> mujoco.MjModel:
     """Compile the world for one trial.
 
     Args:
@@ -296,6 +298,9 @@ def build(objects, cfg, grip: float | None = None, levels=None) -> mujoco.MjMode
         where that costs little accuracy (``object_boxes``); None: the most accurate slabbing.
       levels: per object ``(base, top)`` cm above the table (default: all ``(0, cfg.height)``); a body
         with ``base > 0`` rests on the object before it (needs ``cfg.supports``).
+      masses: per object kg (default: ``cfg.density`` times each prism's volume). With ``levels`` it
+        lets objects of their own heights and masses share one config, hence one compiled MJX program
+        (heights and masses enter only batched model fields).
     Returns:
       ``MjModel`` with the hand's six joints first (``HAND_JOINTS``), then one free joint per object
       slot; padded to ``cfg.max_objects`` objects of ``cfg.boxes_per_object`` boxes and ``cfg.feet``
@@ -312,5 +317,6 @@ def build(objects, cfg, grip: float | None = None, levels=None) -> mujoco.MjMode
     _add_hand(spec, cfg)
     for i in range(cfg.max_objects):
         _add_object(spec, i, objects[i] if i < len(objects) else None, cfg, grip,
-                    None if levels is None or i >= len(objects) else levels[i])
+                    None if levels is None or i >= len(objects) else levels[i],
+                    None if masses is None or i >= len(objects) else masses[i])
     return spec.compile()

@@ -189,3 +189,75 @@ def test_a_real_object_through_one_native_trial(rgb_names):
     res = so.grasp_trials([obj], s.command[None], engine="native")
     assert res.attempted[0] and res.stable[0]
     assert res.success[0], f"the exhaustive search's best pose on {obj.name} did not hold (lift {res.lift[0]:.2f})"
+
+
+def test_heights_and_masses_per_trial_build_the_per_config_models(rgb_names, urdf_names):
+    """``grasp_trials`` runs every object in one config (heights through ``levels``, masses through
+    ``masses``: one compiled MJX program for all); its models must equal those of the object's own
+    config (``trial_config``), field for field. The urdf object has several convex parts' shadows but
+    one ring; a multi-ring object shares its mass by area."""
+    pytest.importorskip("mujoco")
+    from tectum.sim import trials, world
+
+    fields = ("body_mass", "body_inertia", "body_ipos", "body_iquat", "body_pos", "geom_size", "geom_pos",
+              "geom_quat", "geom_rbound", "qpos0")
+    for split, name in (("rgb_train", rgb_names[0]), ("rgb_train", rgb_names[2]), ("urdf_train", urdf_names[1])):
+        obj = so.load_object(split, name)
+        own = world.build(obj.polygons, so.trial_config(obj), 0.4)
+        area = np.array([so.polygon_area(p) for p in obj.polygons])
+        shared = world.build(obj.polygons, trials.TrialConfig(), 0.4, levels=[(0.0, obj.height)] * len(area),
+                             masses=obj.mass * area / area.sum())
+        bodies = [own.body(f"obj{i}").id for i in range(len(area))] + [own.body("palm").id]
+        geoms = np.flatnonzero(np.isin(own.geom_bodyid, bodies))
+        joints = np.flatnonzero(np.isin(own.jnt_bodyid, bodies))
+        qpos = np.concatenate([np.arange(own.jnt_qposadr[j], own.jnt_qposadr[j] + 7) for j in joints
+                               if own.jnt_type[j] == 0] + [np.arange(6)])  # the objects' free joints, the hand
+        for f in fields:  # parked slots (off the table, never touched) keep the config's height
+            rows = {"body": bodies, "geom": geoms, "qpos0": qpos}[f.split("_")[0]]
+            np.testing.assert_allclose(getattr(shared, f)[rows], getattr(own, f)[rows], rtol=1e-9, atol=1e-12,
+                                       err_msg=f"{name}: {f}")
+        assert sum(shared.body_mass[shared.body(f"obj{i}").id] for i in range(len(area))) == pytest.approx(obj.mass)
+
+
+def test_masses_are_checked():
+    from tectum.sim import trials
+
+    bar = np.array([[20, 24], [30, 24], [30, 26], [20, 26]], float)
+    for bad, message in (([[0.1, 0.2]], "2 masses for 1 objects"), ([[-0.1]], "positive"), ([[0.1], [0.1]], "2 entries")):
+        with pytest.raises(ValueError, match=message):
+            trials.prepare([[bar]], np.array([[31.0, 25, math.pi, 4]]), masses=bad)
+
+
+@pytest.mark.slow
+def test_mjx_agrees_with_native_on_real_objects(rgb_names):
+    """Oracle: native MuJoCo. Three training objects, each with its own mesh-derived height and mass,
+    in one MJX batch of one compiled program (the drawn families' program: the same config): the
+    exhaustive search's best pose on the true shape, and the same pose moved a finger length along
+    its approach so that the palm lands on the object. Clear-cut trials on purpose: on these the
+    engines must agree exactly; the share of agreement over whole splits, borderline trials
+    included, is ``bench.real --agreement``'s (docs/measurements.md)."""
+    pytest.importorskip("mujoco")
+    from tectum.sim import trials
+
+    objs, rows = [], []
+    for name in rgb_names[1:8]:
+        obj = so.load_object("rgb_train", name)
+        s = so.exhaustive_on_shape(obj, angles=24)
+        fp = so.sound_on_shape(obj, s.command[None]) if s.sound else None
+        if s.sound and max(fp.left[0], fp.right[0]) < 1e-3:  # fingers clear of the object
+            objs.append(obj)
+            x, y, th, w = s.command
+            rows += [s.command, [x + 5 * math.cos(th), y + 5 * math.sin(th), th, w]]
+        if len(objs) == 3:
+            break
+    assert len(objs) == 3, "fewer than three training objects with a clear-fingered sound pose"
+    objs = [o for o in objs for _ in range(2)]
+    rows = np.array(rows)
+    native = so.grasp_trials(objs, rows, engine="native")
+    program = trials._mjx_program(trials.TrialConfig())
+    mjx = so.grasp_trials(objs, rows, engine="mjx")
+    assert len({o.height for o in objs}) == 3 and program._cache_size() <= 1  # three heights, one program
+    assert list(native.success) == [True, False] * 3, native.lift
+    assert np.array_equal(mjx.success, native.success), (mjx.lift, native.lift)
+    assert mjx.stable.all() and not mjx.overflow.any()
+    np.testing.assert_allclose(mjx.lift[::2], native.lift[::2], atol=1.0)
