@@ -115,16 +115,22 @@ def _extent(obj):
     return sorted(float(v) for v in np.linalg.norm(np.diff(xy, axis=0), axis=1)[:2])
 
 
-def evaluate_chunk(objs, methods, key, rcfg, tcfg, engine="native", mjx=False):
+def evaluate_chunk(objs, methods, key, rcfg, tcfg, engine="native", mjx=False, reuse=None):
     """Records (one dict an object) for ``objs``. Every trial of the chunk runs in one
     ``sim.objects.grasp_trials`` call (one batch, one config: heights and masses per trial). With
-    ``mjx`` the same trials also run in MJX: each attempted trial's record gains ``held_mjx``."""
+    ``mjx`` the same trials also run in MJX: each attempted trial's record gains ``held_mjx``.
+    ``reuse``: name -> a former run's ``exhaustive_on_shape`` record (same split, seed and cell): its
+    search is taken instead of repeated (the search is the run's dearest part; its pose is tried again)."""
     hand = dict(max_opening=rcfg.max_opening, finger_length=rcfg.finger_length, finger_width=rcfg.finger_width)
     retina = np.stack([o.retina for o in objs]).astype(np.float32)
     recs = [{"name": o.name, "split": o.split, "area": o.area, "height": o.height, "mass": o.mass,
              "extent": _extent(o), "holes": len(o.holes), "rings": len(o.polygons),
              "pose_probability": o.pose_probability} for o in objs]
-    search = [so.exhaustive_on_shape(o, **hand) for o in objs]
+    reuse = reuse or {}
+    def reused(e):  # JSON wrote NaN / -inf as null
+        return so.ShapeSearch(bool(e["sound"]), np.array([np.nan if v is None else v for v in e["command"]], float),
+                              int(e["n_sound"]), -np.inf if e["score"] is None else float(e["score"]))
+    search = [reused(reuse[o.name]) if o.name in reuse else so.exhaustive_on_shape(o, **hand) for o in objs]
     asks = {"exhaustive_on_shape": (np.stack([s.command for s in search]), np.array([s.sound for s in search]))}
     cmds, fps = {}, {}
     for m in methods:
@@ -487,6 +493,8 @@ def main(argv=None):
                    help="print the failure modes (markdown) of finished runs' JSON and exit")
     p.add_argument("--figure", default=None, metavar="PNG", help="with --modes: draw the first JSON's objects here")
     p.add_argument("--fit", action="store_true", help="the reflex with ReflexConfig(fit=True) (tectum.fit)")
+    p.add_argument("--reuse", metavar="JSON", default=None,
+                   help="take the exhaustive search of a former run of the same split, seed and cell")
     p.add_argument("--mjx", action="store_true", help="also run every attempted trial in MJX (held_mjx)")
     p.add_argument("--agreement", metavar="JSON", default=None,
                    help="rerun a finished run's trials in native MuJoCo and MJX; write the agreement to --json")
@@ -535,6 +543,14 @@ def main(argv=None):
                   "withheld_would_hold": "of objects where the reflex declined, the share whose command, forced, held",
                   "issued_fails": "of objects where the reflex issued a command, the share that failed in physics"},
               "skipped": [], "records": []}
+    reuse = {}
+    if a.reuse:
+        import json
+        old = json.load(open(a.reuse))
+        if (old["split"], old["seed"], old.get("cell_cm", 1.0)) != (a.split, a.seed, a.cell):
+            raise SystemExit(f"--reuse {a.reuse}: a run of {old['split']} seed {old['seed']}, not of this split and seed")
+        reuse = {r["name"]: r["exhaustive_on_shape"] for r in old["records"]}
+        result["reused_search_from"] = a.reuse
     prog = _common.Progress(len(order), a.split)
     t0 = time.perf_counter()
     for start in range(0, len(order), a.chunk):
@@ -550,7 +566,7 @@ def main(argv=None):
                 continue
             objs.append(obj)
         if objs:
-            result["records"] += evaluate_chunk(objs, a.methods, jax.random.fold_in(key, start), rcfg, tcfg, a.engine, a.mjx)
+            result["records"] += evaluate_chunk(objs, a.methods, jax.random.fold_in(key, start), rcfg, tcfg, a.engine, a.mjx, reuse)
         result["summary"] = summarise(result["records"], a.methods)
         result["elapsed_s"] = time.perf_counter() - t0
         _common.write_json(a.json, result)

@@ -18,9 +18,9 @@ counts as unsound, unsuccessful and not between):
 Real-object families (``REAL``: ``urdf_train``, ``urdf_val``, ``rgb_train``, ``rgb_val``; the training
 splits of ``tectum.sim.objects``, each object in its most probable resting pose, seeded yaw and offset):
 ``soundness`` is judged on the true shape (``sim.objects.sound_on_shape``: CONVENTIONS.md's fractions,
-exact areas), ``soundness_retina`` beside it; trials are native MuJoCo whatever ``--engine`` says, each
-object with its true height and mass (``sim.objects.trial_config``: one MJX program per config would
-compile per object); the exhaustive search on the true shape (``sim.objects.exhaustive_on_shape``) is
+exact areas), ``soundness_retina`` beside it; trials run on ``--engine`` like the drawn families', each
+object with its true height and mass (``sim.objects.grasp_trials``: per-trial heights and masses, one
+config, so one compiled MJX program serves every object); the exhaustive search on the true shape (``sim.objects.exhaustive_on_shape``) is
 the yardstick: ``graspable`` is the share of objects where it finds a sound pose. Their summary group
 is ``real``, kept out of ``all`` (issue 4's targets are on the drawn families). ``bench.real`` gives
 the per-object data and issue 8's Done-means on one split.
@@ -367,10 +367,10 @@ def main(argv=None):
         prog.update(0, f"{fam}: trials ({engine})")
         t0 = time.perf_counter()
         allc = GraspCommand(*(np.concatenate([np.asarray(getattr(c, f)) for c in cmds]) for f in GraspCommand._fields))
-        if fam in REAL:  # each object its own height and mass: native (module docstring)
-            t = real.trials(objs * len(methods), real.command_rows(allc), np.asarray(allc.valid, bool), tcfg)
+        if fam in REAL:  # each object its own height and mass (module docstring)
+            t = real.trials(objs * len(methods), real.command_rows(allc), np.asarray(allc.valid, bool), tcfg, engine)
             res = argparse.Namespace(attempted=np.asarray(allc.valid, bool), **t)
-            fam_out["engine"] = "native"
+            fam_out["engine"] = engine
         else:
             res = _trials.run(polys * len(methods), allc, tcfg, engine=engine, workers=a.workers,
                               devices=devices if engine == "mjx" else None,

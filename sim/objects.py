@@ -30,7 +30,16 @@ convex hulls of the projected convex parts (urdf; a convex part's shadow is the 
 shadows) or of the projected upward-facing triangles (rgb), holes kept. Units: retina squares, with
 ``cell`` centimetres a square (1 cm by CONVENTIONS.md). The retina is ``tectum.rasterise`` of those
 polygons (exact area; holes subtracted exactly). The trials extrude each outer ring (a prism has no
-holes) to the object's true height above the table, with the object's mass (``trial_config``).
+holes) to the object's true height above the table, with the object's mass (``grasp_trials``: heights
+and masses per trial, so one compiled MJX program serves every object; ``trial_config`` gives the same
+model one config an object).
+
+How faithful the prism is (rgb_train, the 66 objects with a sound pose, docs/measurements.md): the
+mesh fills 0.73-1.0 of its silhouette's prism (tapers, bevels); of 31 sound poses that failed in native
+trials (the exhaustive search's 14, the fitted reflex's 17), all are a finger landing on the object, and
+in 30 the true mesh, not only its prism, lies under that finger at the fingers' heights (the other: a
+0.007-square sliver). The prism is not what fails there: CONVENTIONS.md's 6% finger allowance is
+(``bench.real --calibration``).
 
 Scales (measured on the training splits' resting silhouettes, minimum rotated rectangle). The hand's
 maximum opening is 5 squares. At ``cell=1`` (1 cm a square, the trials' world) random_urdfs are lumpy

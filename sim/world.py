@@ -36,7 +36,7 @@ import numpy as np
 
 from tectum.raster import polygon_area
 
-__all__ = ["object_boxes", "feet", "prism_inertia", "build", "HAND_JOINTS", "CM"]
+__all__ = ["object_boxes", "feet", "prism_inertia", "build", "HAND_JOINTS", "CM", "FOOT_MARGIN"]
 
 CM = 0.01  # metres per retina unit
 HAND_JOINTS = ("x", "y", "z", "yaw", "left", "right")  # hand qpos / ctrl layout, first in the model
@@ -159,18 +159,50 @@ def object_boxes(polygon, max_boxes: int = 8, grip: float | None = None) -> np.n
                             (boxes[:, 3] - boxes[:, 2]) / 2])
 
 
+FOOT_MARGIN = 0.5  # cm: the centre of mass lies at least this far inside the feet's support (or as far as the hull allows)
+
+
+def _depth(points, c):
+    """How far ``c`` lies inside the convex hull of ``points [k, 2]`` (negative: outside)."""
+    from scipy.spatial import ConvexHull
+
+    try:
+        eq = ConvexHull(points).equations  # rows (a, b, off): a x + b y + off <= 0 inside, (a, b) unit
+    except Exception:  # collinear feet: no area, nothing carried
+        return -np.inf
+    return float(-np.max(eq[:, :2] @ c + eq[:, 2]))
+
+
 def feet(polygon, n: int = 4) -> np.ndarray:
-    """``[n, 2]`` support points: farthest-point picks among the polygon's convex hull vertices, first
-    the one farthest from the centroid (a rectangle gives its four corners)."""
+    """``[n, 2]`` support points among the polygon's convex hull vertices: farthest-point picks, first
+    the one farthest from the centroid (a rectangle gives its four corners); where those leave the
+    prism's centre of mass (its area centroid) less than ``FOOT_MARGIN`` inside their support, the
+    hull's extreme vertices along ``n`` evenly turned directions (16 turns tried) that hold it deepest.
+    A rigid prism on a plane is carried by its base's hull; feet whose hull misses the centre of mass
+    tip it over by itself (a 3.3 x 15 cm curved urdf part, 641, fell on its side before the hand came:
+    its farthest-point feet left the centroid 1.05 cm outside)."""
     from scipy.spatial import ConvexHull
 
     p = np.asarray(polygon, float)
     hull = p[ConvexHull(p).vertices]
+    _, c, _ = prism_inertia(p, 1.0, 1.0)
     pick = [int(np.argmax(np.linalg.norm(hull - p.mean(0), axis=1)))]
     while len(pick) < n:
         d = np.min(np.linalg.norm(hull[:, None] - hull[pick][None], axis=-1), axis=1)
         pick.append(int(np.argmax(d)))
-    return hull[pick]
+    best = hull[pick]
+    depth = _depth(best, c)
+    if depth >= FOOT_MARGIN or len(hull) <= n:
+        return best
+    for turn in np.arange(16) / 16 * 2 * np.pi / n:
+        a = turn + 2 * np.pi * np.arange(n) / n
+        idx = np.argmax((hull - c) @ np.stack([np.cos(a), np.sin(a)]), 0)
+        if len(set(idx.tolist())) < n:
+            continue
+        d = _depth(hull[idx], c)
+        if d > depth:
+            best, depth = hull[idx], d
+    return best
 
 
 def prism_inertia(polygon, height: float, density: float):

@@ -7,7 +7,9 @@ grasps, empty air, palm on top, a non-finite command, and the reflex's commands 
 families, two of them declined), written by ``tests/data/make_trials_before.py`` at commit c63a61c, the
 last before the staged API. Native MuJoCo is deterministic, so success must match exactly and lift to
 ``LIFT_TOL``; a trial that is not attempted is no longer simulated at all (its lift was the -0.002 cm
-of settling, now 0).
+of settling, now 0). One number was re-measured since: trial 8's lift (a "two" scene), 9.915 -> 9.912
+cm, when ``sim.world.feet`` began keeping the centre of mass ``FOOT_MARGIN`` inside an object's feet
+(one of its objects' feet moved; success and gap unchanged).
 """
 import json
 from pathlib import Path

@@ -151,3 +151,33 @@ def test_mjx_agrees_with_native(reflex_trials):
     agree = np.mean(r.success == n.success)
     print(f"MJX-native agreement {agree:.3f} on {len(r.success)} trials")
     assert agree >= AGREE_MIN
+
+
+def test_feet_carry_the_centre_of_mass():
+    """A rigid prism on a plane is carried by its base's hull: the feet's support must hold the centre
+    of mass, or the body tips over with nothing touching it. Farthest-point feet alone left it outside
+    on 2 of these 40 lumpy scenes (and on urdf 641); the test holds it ``FOOT_MARGIN`` inside, or 0.3
+    of the way to the hull's own edge where the hull is thinner than that."""
+    from scipy.spatial import ConvexHull
+
+    from tectum.sim import world
+
+    rect = np.array([[0, 0], [6, 0], [6, 2], [0, 2]], float)
+    assert {tuple(f) for f in world.feet(rect, 4)} == {tuple(v) for v in rect}  # a rectangle: its corners
+    shapes = [p for f, n in (("lumpy", 40), ("two", 12), ("pointed_bar", 12)) for s in scenes.generate(f, n, seed=5)
+              for p in s.polygons]
+    for p in shapes:
+        _, c, _ = world.prism_inertia(p, 1.0, 1.0)
+        eq = ConvexHull(p).equations
+        room = -np.max(eq[:, :2] @ c + eq[:, 2])
+        assert world._depth(world.feet(p, 4), c) >= min(world.FOOT_MARGIN, 0.3 * room), p
+
+
+def test_an_object_rests_still_on_its_feet():
+    """Native trial with the hand in empty air: the object must not move. Lumpy scene 5 of seed 5 turned
+    over by itself (179 degrees) on farthest-point feet."""
+    blob = scenes.generate("lumpy", 6, seed=5)[5].polygons
+    r = grasp_trials([blob], np.array([[45.0, 45.0, 0.0, 3.0]]), engine="native")
+    q = r.object_pose[0]
+    tilt = 2 * math.degrees(math.acos(min(1.0, abs(q[3]))))  # the body's turn (it starts unturned)
+    assert r.attempted[0] and r.stable[0] and abs(r.lift[0]) < 0.05 and tilt < 1.0, (r.lift, q)
