@@ -16,7 +16,9 @@ and object is ~40x dearer on this CPU; ``bench.real`` tries the winner in physic
 
 Validation: the hand-set and the tuned gains on ``urdf_val`` and ``rgb_val`` (never seen by the
 search); the JSON says which wins there. The package defaults change only where the tuned values win
-on validation (by hand, after reading this file's output: nothing here edits the defaults).
+on validation (by hand, after reading this file's output: nothing here edits the defaults), and only
+where the validation objects in physics (``val_held``, native trials) and the drawn families
+(``families_sound_retina``, issue 8: >= 99%) do not lose by it.
 Why no optax: the command is an argmax over the fit's pose grid, so a gradient through the soft sheets
 does not reach the soundness of the command; a differentiable surrogate is future work.
 """
@@ -62,6 +64,20 @@ def soundness(objs, retina, config: ReflexConfig) -> float:
     return float(np.mean(ok))
 
 
+def _families(config, n, seed):
+    """Share of ``n`` scenes of each drawn family (``sim.scenes``) whose command is valid and sound on
+    the retina (``tectum.hand.sound``)."""
+    from tectum.hand import sound
+    from tectum.sim import scenes
+
+    out = {}
+    for f in scenes.FAMILIES:
+        r = jnp.asarray(np.stack([s.retina for s in scenes.generate(f, n, seed=seed + 3)]).astype(np.float32))
+        cmd = reflex(r, config)
+        out[f] = float(np.mean(np.asarray(jax.vmap(sound)(r, cmd)) & np.asarray(cmd.valid)))
+    return out
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--n-train", type=int, default=24, help="objects of each training split")
@@ -72,6 +88,7 @@ def main(argv=None):
     p.add_argument("--lr", type=float, default=0.3)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--time-box", type=float, default=900.0, help="seconds: stop after the generation that passes it")
+    p.add_argument("--n-family", type=int, default=24, help="scenes of each drawn family scored beside validation")
     p.add_argument("--json", default="bench/results/tune.json")
     a = p.parse_args(argv)
     _common.use_cache()
@@ -120,6 +137,13 @@ def main(argv=None):
         "tuned": {"train_sound": soundness(train, r_train, tuned), "val_sound": soundness(val, r_val, tuned)},
     }
     result["tuned_wins_on_validation"] = result["scores"]["tuned"]["val_sound"] > result["scores"]["hand_set"]["val_sound"]
+    # what the defaults answer to beyond the fitness: physics on the validation objects (native trials,
+    # true heights and masses) and the drawn families' retina soundness (issue 8: they stay >= 99%)
+    for name, cfg in (("hand_set", base), ("tuned", tuned)):
+        cmd = jax.tree_util.tree_map(np.asarray, reflex(r_val, cfg))
+        result["scores"][name]["val_held"] = float(np.mean(so.grasp_trials(val, cmd).success))
+        result["scores"][name]["families_sound_retina"] = _families(cfg, a.n_family, a.seed)
+    result["elapsed_s"] = time.perf_counter() - t0
     result["elapsed_s"] = time.perf_counter() - t0
     _common.write_json(a.json, result)
     print(result["scores"], "tuned wins on validation:", result["tuned_wins_on_validation"])

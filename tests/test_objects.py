@@ -229,8 +229,9 @@ def test_masses_are_checked():
 
 
 @pytest.mark.slow
-def test_mjx_agrees_with_native_on_real_objects(rgb_names):
-    """Oracle: native MuJoCo. Three training objects, each with its own mesh-derived height and mass,
+def test_mjx_agrees_with_native_on_real_objects(urdf_names):
+    """Oracle: native MuJoCo. Three training objects (random_urdfs: RGB-objects rarely leave the fingers
+    clear, bench/results/real_calibration.md), each with its own mesh-derived height and mass,
     in one MJX batch of one compiled program (the drawn families' program: the same config): the
     exhaustive search's best pose on the true shape, and the same pose moved a finger length along
     its approach so that the palm lands on the object. Clear-cut trials on purpose: on these the
@@ -240,8 +241,8 @@ def test_mjx_agrees_with_native_on_real_objects(rgb_names):
     from tectum.sim import trials
 
     objs, rows = [], []
-    for name in rgb_names[1:8]:
-        obj = so.load_object("rgb_train", name)
+    for name in urdf_names[:12]:
+        obj = so.load_object("urdf_train", name)
         s = so.exhaustive_on_shape(obj, angles=24)
         fp = so.sound_on_shape(obj, s.command[None]) if s.sound else None
         if s.sound and max(fp.left[0], fp.right[0]) < 1e-3:  # fingers clear of the object
