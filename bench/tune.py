@@ -64,6 +64,14 @@ def soundness(objs, retina, config: ReflexConfig) -> float:
     return float(np.mean(ok))
 
 
+def change_defaults(scores) -> bool:
+    """The tuned gains replace the hand-set ones only if they win on validation (sound on the true
+    shape) and lose nowhere else that is scored: not in physics on validation, not on any drawn family."""
+    h, t = scores["hand_set"], scores["tuned"]
+    return bool(t["val_sound"] > h["val_sound"] and t["val_held"] >= h["val_held"]
+                and all(t["families_sound_retina"][f] >= v for f, v in h["families_sound_retina"].items()))
+
+
 def _families(config, n, seed):
     """Share of ``n`` scenes of each drawn family (``sim.scenes``) whose command is valid and sound on
     the retina (``tectum.hand.sound``)."""
@@ -144,9 +152,11 @@ def main(argv=None):
         result["scores"][name]["val_held"] = float(np.mean(so.grasp_trials(val, cmd).success))
         result["scores"][name]["families_sound_retina"] = _families(cfg, a.n_family, a.seed)
     result["elapsed_s"] = time.perf_counter() - t0
+    result["change_defaults"] = change_defaults(result["scores"])
     result["elapsed_s"] = time.perf_counter() - t0
     _common.write_json(a.json, result)
-    print(result["scores"], "tuned wins on validation:", result["tuned_wins_on_validation"])
+    print(result["scores"], "tuned wins on validation:", result["tuned_wins_on_validation"],
+          "change the defaults:", result["change_defaults"])
     return result
 
 

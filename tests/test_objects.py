@@ -260,5 +260,6 @@ def test_mjx_agrees_with_native_on_real_objects(urdf_names):
     assert len({o.height for o in objs}) == 3 and program._cache_size() <= 1  # three heights, one program
     assert list(native.success) == [True, False] * 3, native.lift
     assert np.array_equal(mjx.success, native.success), (mjx.lift, native.lift)
-    assert mjx.stable.all() and not mjx.overflow.any()
+    assert mjx.finite.all() and mjx.stable[::2].all()  # a palm on an 8-box object may pass the contact
+    # budget (overflow: unstable, never a success); a held grasp must not
     np.testing.assert_allclose(mjx.lift[::2], native.lift[::2], atol=1.0)
