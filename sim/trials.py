@@ -356,6 +356,7 @@ class TrialSetup(NamedTuple):
     ctrl: np.ndarray
     config: TrialConfig
     grasp_z: np.ndarray | None = None  # [n] the fingertips' goal height (cm), from a command's z
+    levels: list | None = None  # per trial [k, 2] (base, top) cm per object, as checked; None: (0, config.height)
 
 
 class RawTrials(NamedTuple):
@@ -416,7 +417,7 @@ def prepare(objects, commands, config: TrialConfig = TrialConfig(), workers: int
             else np.zeros((0, nq)))
     ctrl = (np.stack([_controls(cmd[i], cfg, z0, None if z is None else z[i]) for i, z0 in zip(index, start)])
             if models else np.zeros((0, cfg.n_steps, len(world.HAND_JOINTS))))
-    return TrialSetup(objects, cmd, attempted, index, models, qpos, ctrl, cfg, z)
+    return TrialSetup(objects, cmd, attempted, index, models, qpos, ctrl, cfg, z, levels)
 
 
 def run(setup: TrialSetup, engine: str = "mjx", threads: int = 2, devices=None, batch: int | None = None) -> RawTrials:
@@ -699,7 +700,8 @@ def _not_attempted(setup):
     pose = np.zeros((n, 7))
     for k, polys in enumerate(setup.objects):
         _, centroid, _ = world.prism_inertia(polys[0], setup.config.height, setup.config.density)
-        pose[k] = [centroid[0], centroid[1], setup.config.height / 2, 1.0, 0.0, 0.0, 0.0]
+        base = 0.0 if setup.levels is None else setup.levels[k][0, 0]  # the body's origin: its prism's base
+        pose[k] = [centroid[0], centroid[1], base, 1.0, 0.0, 0.0, 0.0]
     return TrialResult(success=np.zeros(n, bool), lift=np.zeros(n), stable=np.ones(n, bool),
                        attempted=setup.attempted.copy(), held=np.zeros(n, int), object_pose=pose,
                        gap=np.zeros(n), blocked=np.zeros(n, bool), overflow=np.zeros(n, bool),

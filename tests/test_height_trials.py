@@ -17,9 +17,10 @@ def _batch(families, n, seed):
     return sc, objs, levels
 
 
-@pytest.mark.xfail(strict=False, reason="issue 12, open: after the last merges the top block settles 0.4 / 1.2 cm "
-                   "off its support's centre (tolerance 0.2); cause not yet isolated")
 def test_a_stacked_block_rests_on_its_support_and_the_darkness_reflex_declines_it():
+    """It failed (the bodies' heights moved 0.4 and -1.2 cm, tolerance 0.2) while ``sim.world.feet``
+    could leave a body's centre of mass outside its feet: the first scene's top block tipped off its
+    support; it rests since (measured against the old feet: docs/measurements.md)."""
     from tectum.sim import render
 
     sc, objs, levels = _batch(["stacked"], 2, seed=61)
