@@ -3,6 +3,13 @@ baselines, with the exhaustive search on the true shape as yardstick, and per-ob
 
   python -m bench.real --split urdf_train --n 100 --json bench/results/real_urdf_train.json
   python -m bench.real --split rgb_train --n 80 --time-box 1200
+  python -m bench.real --split rgb_train --n 80 --methods reflex --fit --reuse bench/results/real_rgb_train.json
+  python -m bench.real --agreement bench/results/real_rgb_train.json --json bench/results/real_agreement_rgb_train.json
+  python -m bench.real --calibration bench/results/real_*_train*.json --json bench/results/real_calibration.json
+
+``--agreement`` reruns a finished run's very trials in native MuJoCo and MJX (one compiled program for
+every object: heights and masses per trial) and reports their agreement (``agreement``);
+``--calibration`` reports the reflex's and the judge's calibration against physics (``calibration``).
 
 Per object (``records`` in the JSON; the split's objects in ``sim.objects.load``'s seeded order):
   exhaustive_on_shape   does any pose of the 5 degree / 0.25 square / 0.5 width grid pass CONVENTIONS.md's
