@@ -36,7 +36,7 @@ import numpy as np
 
 from tectum.raster import polygon_area
 
-__all__ = ["object_boxes", "feet", "prism_inertia", "build", "HAND_JOINTS", "CM"]
+__all__ = ["object_boxes", "feet", "prism_inertia", "build", "HAND_JOINTS", "CM", "FOOT_MARGIN"]
 
 CM = 0.01  # metres per retina unit
 HAND_JOINTS = ("x", "y", "z", "yaw", "left", "right")  # hand qpos / ctrl layout, first in the model
@@ -159,18 +159,50 @@ def object_boxes(polygon, max_boxes: int = 8, grip: float | None = None) -> np.n
                             (boxes[:, 3] - boxes[:, 2]) / 2])
 
 
+FOOT_MARGIN = 0.5  # cm: the centre of mass lies at least this far inside the feet's support (or as far as the hull allows)
+
+
+def _depth(points, c):
+    """How far ``c`` lies inside the convex hull of ``points [k, 2]`` (negative: outside)."""
+    from scipy.spatial import ConvexHull
+
+    try:
+        eq = ConvexHull(points).equations  # rows (a, b, off): a x + b y + off <= 0 inside, (a, b) unit
+    except Exception:  # collinear feet: no area, nothing carried
+        return -np.inf
+    return float(-np.max(eq[:, :2] @ c + eq[:, 2]))
+
+
 def feet(polygon, n: int = 4) -> np.ndarray:
-    """``[n, 2]`` support points: farthest-point picks among the polygon's convex hull vertices, first
-    the one farthest from the centroid (a rectangle gives its four corners)."""
+    """``[n, 2]`` support points among the polygon's convex hull vertices: farthest-point picks, first
+    the one farthest from the centroid (a rectangle gives its four corners); where those leave the
+    prism's centre of mass (its area centroid) less than ``FOOT_MARGIN`` inside their support, the
+    hull's extreme vertices along ``n`` evenly turned directions (16 turns tried) that hold it deepest.
+    A rigid prism on a plane is carried by its base's hull; feet whose hull misses the centre of mass
+    tip it over by itself (a 3.3 x 15 cm curved urdf part, 641, fell on its side before the hand came:
+    its farthest-point feet left the centroid 1.05 cm outside)."""
     from scipy.spatial import ConvexHull
 
     p = np.asarray(polygon, float)
     hull = p[ConvexHull(p).vertices]
+    _, c, _ = prism_inertia(p, 1.0, 1.0)
     pick = [int(np.argmax(np.linalg.norm(hull - p.mean(0), axis=1)))]
     while len(pick) < n:
         d = np.min(np.linalg.norm(hull[:, None] - hull[pick][None], axis=-1), axis=1)
         pick.append(int(np.argmax(d)))
-    return hull[pick]
+    best = hull[pick]
+    depth = _depth(best, c)
+    if depth >= FOOT_MARGIN or len(hull) <= n:
+        return best
+    for turn in np.arange(16) / 16 * 2 * np.pi / n:
+        a = turn + 2 * np.pi * np.arange(n) / n
+        idx = np.argmax((hull - c) @ np.stack([np.cos(a), np.sin(a)]), 0)
+        if len(set(idx.tolist())) < n:
+            continue
+        d = _depth(hull[idx], c)
+        if d > depth:
+            best, depth = hull[idx], d
+    return best
 
 
 def prism_inertia(polygon, height: float, density: float):
@@ -221,17 +253,19 @@ def _support_bit(i):
     return 8 << (i - 1)
 
 
-def _add_object(spec, i, polygon, cfg, grip=None, level=None):
+def _add_object(spec, i, polygon, cfg, grip=None, level=None, mass=None):
     """Free body ``obj{i}`` at the polygon's centroid, its prism from ``level = (base, top)`` cm above
-    the table (default ``(0, cfg.height)``); None parks a unit cube off-table. With ``cfg.supports``,
+    the table (default ``(0, cfg.height)``), of ``mass`` kg (default: ``cfg.density`` times the
+    prism's volume; either way the inertia is the uniform prism's); None parks a unit cube off-table. With ``cfg.supports``,
     the feet of slot ``1 <= i <= cfg.supports`` also touch slot ``i - 1``'s boxes (a body resting on
     the one before it), and that slot's boxes are touched by them."""
     if polygon is None:
-        polygon, grip, level = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float) + [-_PARK / CM * (i + 1), -_PARK / CM], None, None
+        polygon, grip, level, mass = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float) + [-_PARK / CM * (i + 1), -_PARK / CM], None, None, None
     base, top = (0.0, cfg.height) if level is None else (float(level[0]), float(level[1]))
     tall = top - base
     polygon = np.ascontiguousarray(polygon, np.float64)
-    mass, c, inertia = prism_inertia(polygon, tall, cfg.density)
+    density = cfg.density if mass is None else float(mass) * 1e3 / (polygon_area(polygon) * tall)  # g/cm^3
+    mass, c, inertia = prism_inertia(polygon, tall, density)
     body = spec.worldbody.add_body(name=f"obj{i}", pos=[c[0] * CM, c[1] * CM, base * CM])
     body.add_freejoint()
     body.explicitinertial = True
@@ -286,7 +320,7 @@ def _add_hand(spec, cfg):
             a.forcelimited, a.forcerange = True, [-cfg.press_force, cfg.press_force]
 
 
-def build(objects, cfg, grip: float | None = None, levels=None) -> mujoco.MjModel:
+def build(objects, cfg, grip: float | None = None, levels=None, masses=None) -> mujoco.MjModel:
     """Compile the world for one trial.
 
     Args:
@@ -296,6 +330,9 @@ def build(objects, cfg, grip: float | None = None, levels=None) -> mujoco.MjMode
         where that costs little accuracy (``object_boxes``); None: the most accurate slabbing.
       levels: per object ``(base, top)`` cm above the table (default: all ``(0, cfg.height)``); a body
         with ``base > 0`` rests on the object before it (needs ``cfg.supports``).
+      masses: per object kg (default: ``cfg.density`` times each prism's volume). With ``levels`` it
+        lets objects of their own heights and masses share one config, hence one compiled MJX program
+        (heights and masses enter only batched model fields).
     Returns:
       ``MjModel`` with the hand's six joints first (``HAND_JOINTS``), then one free joint per object
       slot; padded to ``cfg.max_objects`` objects of ``cfg.boxes_per_object`` boxes and ``cfg.feet``
@@ -312,5 +349,6 @@ def build(objects, cfg, grip: float | None = None, levels=None) -> mujoco.MjMode
     _add_hand(spec, cfg)
     for i in range(cfg.max_objects):
         _add_object(spec, i, objects[i] if i < len(objects) else None, cfg, grip,
-                    None if levels is None or i >= len(objects) else levels[i])
+                    None if levels is None or i >= len(objects) else levels[i],
+                    None if masses is None or i >= len(objects) else masses[i])
     return spec.compile()
