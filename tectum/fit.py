@@ -58,10 +58,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from tectum.hand import clear, clear_each
+from tectum.hand import UNSEEN_TOL, clear, clear_each
 
 
-__all__ = ["edge_ramps", "fit", "fitted", "choose", "pose_grid", "STAND_OFFS", "SIDE_SHIFTS", "OPENINGS", "SAMPLES"]
+__all__ = ["edge_ramps", "sub_square", "fit", "fitted", "choose", "poses", "frame", "pose_grid", "STAND_OFFS",
+           "SIDE_SHIFTS", "OPENINGS_FRACTION", "SAMPLES", "GRAD_EPS"]
 
 SAMPLES = 8  # frame-image samples per unit length (the edge model is resolved to 1/8 square)
 STAND_OFFS = tuple(0.25 * k for k in range(-4, 11))  # palm moved along the approach: -1 .. +2.5
@@ -134,10 +135,11 @@ def frame(max_opening: float, finger_length: float, finger_width: float):
     return s, t, row, col
 
 
-def _frame_image(ramps, seen, x, y, theta, s, t):
-    """Darkness ``[Ns, Nt]`` at the sample points ``(x, y) + s u + t n`` of the hand frame; 1 off the
-    retina or on a square not ``seen``."""
-    h, w = ramps.shape[:2]
+def _frame_image(picture, x, y, theta, s, t):
+    """The frame images ``(dark, unseen)``, each ``[Ns, Nt]``, at the sample points
+    ``(x, y) + s u + t n`` of the hand frame, from ``picture [H, W, 4]`` (``sub_square``): ``dark`` the sub-square darkness on seen squares (0 elsewhere), ``unseen``
+    1 off the retina or on a square not seen."""
+    h, w = picture.shape[:2]
     c, sn = jnp.cos(theta), jnp.sin(theta)
     ss, tt = jnp.asarray(s, jnp.float32)[:, None], jnp.asarray(t, jnp.float32)[None, :]
     px = x + ss * c - tt * sn
@@ -145,58 +147,77 @@ def _frame_image(ramps, seen, x, y, theta, s, t):
     j, i = jnp.floor(px), jnp.floor(py)
     inside = (i >= 0) & (i < h) & (j >= 0) & (j < w)
     ii, jj = jnp.clip(i, 0, h - 1).astype(jnp.int32), jnp.clip(j, 0, w - 1).astype(jnp.int32)
-    abc = ramps[ii, jj]
+    abc = picture[ii, jj]
     val = jnp.clip(abc[..., 0] * (px - j - 0.5) + abc[..., 1] * (py - i - 0.5) + abc[..., 2], 0.0, 1.0)
-    return jnp.where(inside, val, 1.0)
+    ok = inside & (abc[..., 3] > 0.5)
+    return jnp.where(ok, val, 0.0), jnp.where(ok, 0.0, 1.0)
 
 
-def fit(ramps: jax.Array, command, config, seen=None):
+def poses(dark, unseen, hand, xp=jnp):
+    """Score of every pose of the static grid, ``[n_w, n_s, n_t]`` (``pose_grid``'s openings, stand-offs,
+    side shifts), ``-inf`` where the pose is not sound (module docstring), from the frame images
+    ``dark``, ``unseen`` ``[Ns, Nt]`` (``frame``'s sample grid). ``xp``: ``jax.numpy`` for the sheets,
+    ``numpy`` for the serial organisation (``tectum.serial``): one reading of the poses for both.
+
+    A pose is sound when each finger holds at most ``FINGER_FRAC`` of its area dark and the palm
+    ``PALM_FRAC``, the fingers and the palm together reach at most ``tectum.hand.UNSEEN_TOL`` squares
+    onto unseen ones (what the retina does not show is unknown, not empty: CONVENTIONS.md), and the
+    slot holds object on ``SLOT_FRAC`` of its area, its inner half on ``INNER_FRAC`` (unseen squares
+    hold no object)."""
+    l, fw, w_max = hand.finger_length, hand.finger_width, hand.max_opening
+    ds, dt, ws = pose_grid(w_max)
+    _, _, row, col = frame(float(w_max), float(l), float(fw))
+    area = (1.0 / SAMPLES) ** 2
+    sat = xp.pad(xp.cumsum(xp.cumsum(xp.stack([dark, unseen], -1), 0), 1), ((1, 0), (1, 0), (0, 0))) * area
+    step = SAMPLES // 4  # STAND_OFFS and SIDE_SHIFTS are 1/4 apart
+    n_s, n_t = len(ds), len(dt)
+
+    def corner(r, c):  # table at (r + step i, c + step k) for every (stand-off i, side shift k): [n_s, n_t, 2]
+        return sat[r:r + step * (n_s - 1) + 1:step, c:c + step * (n_t - 1) + 1:step]
+
+    def rect(s_a, s_b, t_a, t_b):  # (dark, unseen) area of [ds + s_a, ds + s_b) x [dt + t_a, dt + t_b)
+        r0, r1 = row(ds[0] + s_a), row(ds[0] + s_b)
+        c0, c1 = col(dt[0] + t_a), col(dt[0] + t_b)
+        v = corner(r1, c1) - corner(r0, c1) - corner(r1, c0) + corner(r0, c0)
+        return v[..., 0], v[..., 1]
+
+    m = MARGIN
+    move = np.abs(np.asarray(ds))[:, None] + np.abs(np.asarray(dt))[None, :]
+    scores = []
+    for w in ws:
+        hw = w / 2
+        slot, inner = rect(0.0, l, -hw, hw)[0], rect(0.0, l / 2, -hw, hw)[0]
+        (left, u_left), (right, u_right) = rect(0.0, l, hw, hw + fw), rect(0.0, l, -hw - fw, -hw)
+        palm, u_palm = rect(-fw, 0.0, -hw - fw, hw + fw)
+        margin = (rect(0.0, l, hw - m, hw)[0] + rect(0.0, l, -hw, -hw + m)[0]
+                  + rect(0.0, m, -hw + m, hw - m)[0])
+        unseen_parts = u_left + u_right + u_palm
+        ok = ((left <= FINGER_FRAC * l * fw) & (right <= FINGER_FRAC * l * fw)
+              & (palm <= PALM_FRAC * fw * (w + 2 * fw)) & (unseen_parts <= UNSEEN_TOL)
+              & (slot >= SLOT_FRAC * l * w) & (inner >= INNER_FRAC * l / 2 * w))
+        score = (inner + slot - MARGIN_COST * margin - BRUSH_COST * (left + right + palm + unseen_parts)
+                 + OPEN_GAIN * w - MOVE_COST * move)
+        scores.append(xp.where(ok, score, -xp.inf))
+    return xp.stack(scores)
+
+
+def fit(picture: jax.Array, command, config):
     """The best sound pose of the neighbourhood of ``command`` (module docstring).
 
     Args:
-      ramps: ``edge_ramps(retina)``, ``[H, W, 3]``.
+      picture: ``sub_square(retina, seen)``, ``[H, W, 4]``.
       command: ``x, y, theta`` scalars (a ``GraspCommand``; its width is not read).
       config: ``ReflexConfig`` (the hand).
-      seen: ``[H, W]`` bool, the squares the retina saw (default: all); unseen squares count as dark.
     Returns:
       ``(x, y, width, ok)`` scalars: the fitted palm centre and opening, and whether any pose of the
       neighbourhood is sound (the angle is the command's).
     """
-    l, fw, w_max = config.finger_length, config.finger_width, config.max_opening
-    ds, dt, ws = pose_grid(w_max)
-    s, t, row, col = frame(float(w_max), float(l), float(fw))
-    img = _frame_image(ramps, seen, command.x, command.y, command.theta, s, t)
-    area = (1.0 / SAMPLES) ** 2
-    sat = jnp.pad(jnp.cumsum(jnp.cumsum(img, 0), 1), ((1, 0), (1, 0))) * area
-    step = SAMPLES // 4  # STAND_OFFS and SIDE_SHIFTS are 1/4 apart
+    ds, dt, ws = pose_grid(config.max_opening)
+    s, t, _, _ = frame(float(config.max_opening), float(config.finger_length), float(config.finger_width))
+    dark, unseen = _frame_image(picture, command.x, command.y, command.theta, s, t)
+    scores = poses(dark, unseen, config.hand)
     n_s, n_t = len(ds), len(dt)
-
-    def corner(r, c):  # table at (r + step i, c + step k) for every (stand-off i, side shift k)
-        return jax.lax.slice(sat, (r, c), (r + step * (n_s - 1) + 1, c + step * (n_t - 1) + 1), (step, step))
-
-    def rect(s_a, s_b, t_a, t_b):  # dark area of [ds + s_a, ds + s_b) x [dt + t_a, dt + t_b), [n_s, n_t]
-        r0, r1 = row(ds[0] + s_a), row(ds[0] + s_b)
-        c0, c1 = col(dt[0] + t_a), col(dt[0] + t_b)
-        return corner(r1, c1) - corner(r0, c1) - corner(r1, c0) + corner(r0, c0)
-
-    m = MARGIN
-    gain_open, gain_move = OPEN_GAIN, MOVE_COST
-    move = jnp.abs(jnp.asarray(ds, jnp.float32))[:, None] + jnp.abs(jnp.asarray(dt, jnp.float32))[None, :]
-    scores = []
-    for w in ws:
-        hw = w / 2
-        slot, inner = rect(0.0, l, -hw, hw), rect(0.0, l / 2, -hw, hw)
-        left, right = rect(0.0, l, hw, hw + fw), rect(0.0, l, -hw - fw, -hw)
-        palm = rect(-fw, 0.0, -hw - fw, hw + fw)
-        margin = rect(0.0, l, hw - m, hw) + rect(0.0, l, -hw, -hw + m) + rect(0.0, m, -hw + m, hw - m)
-        ok = ((left <= FINGER_FRAC * l * fw) & (right <= FINGER_FRAC * l * fw)
-              & (palm <= PALM_FRAC * fw * (w + 2 * fw)) & (slot >= SLOT_FRAC * l * w)
-              & (inner >= INNER_FRAC * l / 2 * w))
-        score = (inner + slot - MARGIN_COST * margin - BRUSH_COST * (left + right + palm)
-                 + gain_open * w - gain_move * move)
-        scores.append(jnp.where(ok, score, -jnp.inf))
-    scores = jnp.stack(scores)  # [n_w, n_s, n_t]
-    best = jnp.argmax(scores.reshape(-1))
+    best = jnp.argmax(scores.reshape(-1))  # the first maximum in (opening, stand-off, shift) order
     wi, si, ti = best // (n_s * n_t), (best // n_t) % n_s, best % n_t
     d_s, d_t = jnp.asarray(ds, jnp.float32)[si], jnp.asarray(dt, jnp.float32)[ti]
     c, sn = jnp.cos(command.theta), jnp.sin(command.theta)
@@ -205,18 +226,26 @@ def fit(ramps: jax.Array, command, config, seen=None):
     return x, y, jnp.asarray(ws, jnp.float32)[wi], jnp.isfinite(scores.reshape(-1)[best])
 
 
+def sub_square(retina: jax.Array, seen=None) -> jax.Array:
+    """The picture the fit reads, ``[H, W, 4]``: ``edge_ramps(retina)`` and the squares the retina saw
+    (``seen [H, W]`` bool, default all) as a fourth channel (1 seen, 0 not)."""
+    mask = jnp.ones(retina.shape, jnp.float32) if seen is None else jnp.asarray(seen, jnp.float32)
+    return jnp.concatenate([edge_ramps(retina), mask[..., None]], -1)
+
+
 def fitted(retina: jax.Array, commands, config, seen=None):
     """``fit`` of every candidate command: leaves ``[n, *lanes]`` on ``retina [H, W, *lanes]`` (at most
-    one lane axis); returns ``(x, y, width, ok)``, each ``[n, *lanes]`` (edge ramps once per retina)."""
-    each = jax.vmap(fit, in_axes=(None, 0, None, None))
-    if retina.ndim == 2:
-        return each(edge_ramps(retina), commands, config, seen)
-    if retina.ndim != 3:
+    one lane axis) and ``seen`` bool like it (default: all); returns ``(x, y, width, ok)``, each
+    ``[n, *lanes]`` (the sub-square picture once per retina)."""
+    each = jax.vmap(fit, in_axes=(None, 0, None))
+    if retina.ndim not in (2, 3):
         raise ValueError(f"the motor stage takes [H, W] or [H, W, lanes] retinas, got {retina.shape}")
-    ramps = jax.vmap(edge_ramps, in_axes=2)(retina)
     if seen is None:
-        return jax.vmap(each, in_axes=(0, 1, None, None), out_axes=1)(ramps, commands, config, None)
-    return jax.vmap(each, in_axes=(0, 1, None, 2), out_axes=1)(ramps, commands, config, seen)
+        seen = jnp.ones(retina.shape, bool)
+    if retina.ndim == 2:
+        return each(sub_square(retina, seen), commands, config)
+    pictures = jax.vmap(sub_square, in_axes=(2, 2))(retina, seen)
+    return jax.vmap(each, in_axes=(0, 1, None), out_axes=1)(pictures, commands, config)
 
 
 def choose(averaged, best, retina, config, seen=None, test=None):

@@ -335,10 +335,10 @@ def edge_ramps(retina):
 
 def fit(retina, ramps, command, config, seen=None):
     """``tectum.fit.fit`` in numpy, for one command on ``retina [H, W]`` with its ``edge_ramps`` (and
-    the squares ``seen``, default all): ``(x, y, width, ok)`` (Python floats, a bool)."""
-    l, fw, w_max = config.finger_length, config.finger_width, config.max_opening
-    ds, dt, ws = _fit.pose_grid(w_max)
-    s, t, row, col = _fit.frame(float(w_max), float(l), float(fw))
+    the squares ``seen``, default all): ``(x, y, width, ok)`` (Python floats, a bool). The frame images
+    are built from the list of edge squares; the poses are read by ``tectum.fit.poses`` itself."""
+    ds, dt, ws = _fit.pose_grid(config.max_opening)
+    s, t, _, _ = _fit.frame(float(config.max_opening), float(config.finger_length), float(config.finger_width))
     h, w = retina.shape
     keys, abc = ramps
     c, sn = math.cos(command.theta), math.sin(command.theta)
@@ -356,32 +356,7 @@ def fit(retina, ramps, command, config, seen=None):
         img = np.where(hit, ramp, img)
     if seen is not None:
         inside = inside & np.asarray(seen, bool)[ii, jj]
-    img = np.where(inside, img, 1.0)
-    sat = np.pad(np.cumsum(np.cumsum(img, 0), 1), ((1, 0), (1, 0))) * (1.0 / _fit.SAMPLES) ** 2
-    step = _fit.SAMPLES // 4
-    di, dk = step * np.arange(len(ds))[:, None], step * np.arange(len(dt))[None, :]
-
-    def rect(s_a, s_b, t_a, t_b):
-        r0, r1 = row(ds[0] + s_a) + di, row(ds[0] + s_b) + di
-        c0, c1 = col(dt[0] + t_a) + dk, col(dt[0] + t_b) + dk
-        return sat[r1, c1] - sat[r0, c1] - sat[r1, c0] + sat[r0, c0]
-
-    m = _fit.MARGIN
-    move = np.abs(np.asarray(ds))[:, None] + np.abs(np.asarray(dt))[None, :]
-    scores = []
-    for wd in ws:
-        hw = wd / 2
-        slot, inner = rect(0.0, l, -hw, hw), rect(0.0, l / 2, -hw, hw)
-        left, right = rect(0.0, l, hw, hw + fw), rect(0.0, l, -hw - fw, -hw)
-        palm = rect(-fw, 0.0, -hw - fw, hw + fw)
-        margin = rect(0.0, l, hw - m, hw) + rect(0.0, l, -hw, -hw + m) + rect(0.0, m, -hw + m, hw - m)
-        ok = ((left <= _fit.FINGER_FRAC * l * fw) & (right <= _fit.FINGER_FRAC * l * fw)
-              & (palm <= _fit.PALM_FRAC * fw * (wd + 2 * fw)) & (slot >= _fit.SLOT_FRAC * l * wd)
-              & (inner >= _fit.INNER_FRAC * l / 2 * wd))
-        score = (inner + slot - _fit.MARGIN_COST * margin - _fit.BRUSH_COST * (left + right + palm)
-                 + _fit.OPEN_GAIN * wd - _fit.MOVE_COST * move)
-        scores.append(np.where(ok, score, -np.inf))
-    scores = np.stack(scores)
+    scores = _fit.poses(np.where(inside, img, 0.0), np.where(inside, 0.0, 1.0), config.hand, np)
     wi, si, ti = np.unravel_index(int(np.argmax(scores)), scores.shape)  # first maximum, as jnp.argmax
     x = command.x + ds[si] * c - dt[ti] * sn
     y = command.y + ds[si] * sn + dt[ti] * c

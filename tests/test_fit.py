@@ -19,7 +19,7 @@ def _half_plane_retina(phi, offset, size=12):
     c = n * offset + size / 2
     far = 4 * size
     poly = np.array([c - far * u, c - far * u + far * n, c + far * u + far * n, c + far * u])
-    if np.cross(poly[1] - poly[0], poly[2] - poly[0]) < 0:
+    if (poly[1] - poly[0])[0] * (poly[2] - poly[0])[1] - (poly[1] - poly[0])[1] * (poly[2] - poly[0])[0] < 0:
         poly = poly[::-1]
     box = np.array([[0, 0], [size, 0], [size, size], [0, size]], float)
     from shapely.geometry import Polygon
