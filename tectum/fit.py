@@ -61,7 +61,7 @@ import numpy as np
 from tectum.hand import UNSEEN_TOL, clear, clear_each
 
 
-__all__ = ["edge_ramps", "sub_square", "fit", "fitted", "choose", "poses", "frame", "pose_grid", "STAND_OFFS",
+__all__ = ["edge_ramps", "sub_square", "fit", "turned", "candidates", "choose", "poses", "frame", "pose_grid", "STAND_OFFS",
            "SIDE_SHIFTS", "OPENINGS_FRACTION", "SAMPLES", "GRAD_EPS"]
 
 SAMPLES = 8  # frame-image samples per unit length (the edge model is resolved to 1/8 square)
@@ -79,6 +79,7 @@ BRUSH_COST = 20.0  # per square of darkness under a finger or the palm (a sound 
 OPEN_GAIN = 0.25  # per unit of opening: open as far as the neighbourhood allows
 MOVE_COST = 0.25  # per unit moved from the command
 GRAD_EPS = 1e-6
+TURNS = (0.0,)  # the hand turned from the candidate's angle, radians, in the order tried
 
 
 def _on_grid(v: float) -> float:
@@ -202,7 +203,7 @@ def poses(dark, unseen, hand, xp=jnp):
 
 
 def fit(picture: jax.Array, command, config):
-    """The best sound pose of the neighbourhood of ``command`` (module docstring).
+    """The best sound pose of the neighbourhood of ``command`` at its angle (module docstring).
 
     Args:
       picture: ``sub_square(retina, seen)``, ``[H, W, 4]``.
@@ -226,6 +227,15 @@ def fit(picture: jax.Array, command, config):
     return x, y, jnp.asarray(ws, jnp.float32)[wi], jnp.isfinite(scores.reshape(-1)[best])
 
 
+def turned(command, turn: float, xp=jnp):
+    """``command`` with its angle turned by ``turn`` radians (a Python float), wrapped to [-pi, pi]
+    (unchanged for ``turn == 0``); ``xp``: ``jax.numpy`` or ``numpy``."""
+    if turn == 0:
+        return command
+    theta = command.theta + turn
+    return command._replace(theta=theta - 2 * np.pi * xp.round(theta / (2 * np.pi)))
+
+
 def sub_square(retina: jax.Array, seen=None) -> jax.Array:
     """The picture the fit reads, ``[H, W, 4]``: ``edge_ramps(retina)`` and the squares the retina saw
     (``seen [H, W]`` bool, default all) as a fourth channel (1 seen, 0 not)."""
@@ -233,35 +243,52 @@ def sub_square(retina: jax.Array, seen=None) -> jax.Array:
     return jnp.concatenate([edge_ramps(retina), mask[..., None]], -1)
 
 
-def fitted(retina: jax.Array, commands, config, seen=None):
-    """``fit`` of every candidate command: leaves ``[n, *lanes]`` on ``retina [H, W, *lanes]`` (at most
-    one lane axis) and ``seen`` bool like it (default: all); returns ``(x, y, width, ok)``, each
-    ``[n, *lanes]`` (the sub-square picture once per retina)."""
-    each = jax.vmap(fit, in_axes=(None, 0, None))
+def _fit_lanes(pictures, command, config):
+    """``fit`` on ``pictures [H, W, 4]`` or ``[lanes, H, W, 4]``, ``command`` leaves ``[*lanes]``."""
+    if pictures.ndim == 3:
+        return fit(pictures, command, config)
+    return jax.vmap(fit, in_axes=(0, 0, None))(pictures, command, config)
+
+
+def candidates(averaged, best, xp=jnp):
+    """The commands the fit tries, in order: the averaged command at its angle and turned by each of
+    ``TURNS[1:]``, then the region's most excited cell's likewise."""
+    return [turned(c, turn, xp) for c in (averaged, best) for turn in TURNS]
+
+
+def choose(averaged, best, retina, config, seen=None, test=None):
+    """The first of ``candidates(averaged, best)`` that has a sound pose, fitted, else not valid.
+    ``averaged``, ``best``: ``GraspCommand`` with leaves ``[*lanes]``; ``retina``, ``seen``:
+    ``[H, W, *lanes]`` (at most one lane axis).
+
+    Each candidate after the first is fitted only where some lane still lacks a sound pose (a
+    ``lax.cond`` on the whole pass of lanes: on the drawn families the averaged command almost always
+    fits, and the pass skips the rest; under ``vmap`` both branches run, with the same result).
+
+    With ``config.fit`` off, or with a ``test`` of its own (the height reflex's), the bare command meets
+    the footprint veto instead: the averaged command if ``test`` (default ``tectum.hand.clear``) passes
+    there, else the strongest cell's, else not valid."""
+    if test is not None or not config.fit:
+        cands = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), averaged, best)
+        ok = clear_each(retina, cands, config, seen, test or clear)
+        ok_avg, ok_best = averaged.valid & ok[0], best.valid & ok[1]
+        out = jax.tree_util.tree_map(lambda v: jnp.where(ok_avg, v[0], jnp.where(ok_best, v[1], v[0])), cands)
+        return out._replace(valid=ok_avg | ok_best)
     if retina.ndim not in (2, 3):
         raise ValueError(f"the motor stage takes [H, W] or [H, W, lanes] retinas, got {retina.shape}")
     if seen is None:
         seen = jnp.ones(retina.shape, bool)
-    if retina.ndim == 2:
-        return each(sub_square(retina, seen), commands, config)
-    pictures = jax.vmap(sub_square, in_axes=(2, 2))(retina, seen)
-    return jax.vmap(each, in_axes=(0, 1, None), out_axes=1)(pictures, commands, config)
-
-
-def choose(averaged, best, retina, config, seen=None, test=None):
-    """The averaged command fitted if it has a sound pose, else the region's most excited cell's
-    fitted, else not valid. ``averaged``, ``best``: ``GraspCommand`` with leaves ``[*lanes]``.
-
-    With ``config.fit`` off (the default, until the fit meets issue 8's speed and soundness bounds), or
-    with a ``test`` of its own (the height reflex's), the bare command meets the footprint veto instead:
-    the averaged command if ``test`` (default ``tectum.hand.clear``) passes there, else the strongest
-    cell's, else not valid."""
-    cands = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), averaged, best)
-    if test is not None or not config.fit:
-        ok = clear_each(retina, cands, config, seen, test or clear)
-    else:
-        x, y, width, ok = fitted(retina, cands, config, seen)
-        cands = cands._replace(x=x, y=y, width=width)
-    ok_avg, ok_best = averaged.valid & ok[0], best.valid & ok[1]
-    out = jax.tree_util.tree_map(lambda v: jnp.where(ok_avg, v[0], jnp.where(ok_best, v[1], v[0])), cands)
-    return out._replace(valid=ok_avg | ok_best)
+    pictures = sub_square(retina, seen) if retina.ndim == 2 else jax.vmap(sub_square, in_axes=(2, 2))(retina, seen)
+    first, *rest = candidates(averaged, best)
+    x, y, width, ok = _fit_lanes(pictures, first, config)
+    ok = ok & first.valid
+    out = first._replace(x=x, y=y, width=width)
+    for cand in rest:
+        need = ~ok & cand.valid
+        x, y, width, ok_c = jax.lax.cond(
+            jnp.any(need), lambda c=cand: _fit_lanes(pictures, c, config),
+            lambda c=cand: (c.x, c.y, c.width, jnp.zeros_like(ok)))
+        take = need & ok_c
+        out = jax.tree_util.tree_map(lambda a, b: jnp.where(take, b, a), out, cand._replace(x=x, y=y, width=width))
+        ok = ok | take
+    return out._replace(valid=ok)

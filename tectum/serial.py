@@ -297,7 +297,7 @@ def _motor(retina, c, d, e, membership, strength, config, shape, seen=None):
         out = averaged if ok_avg or not ok_best else fallback
         return out._replace(valid=bool(ok_avg or ok_best))
     ramps = edge_ramps(retina)
-    for cand in (averaged, fallback):
+    for cand in _fit.candidates(averaged, fallback, np):  # the first with a sound pose, as tectum.fit.choose
         if cand.valid:
             x, y, width, ok = fit(retina, ramps, cand, config, seen)
             if ok:

@@ -14,7 +14,7 @@ from tectum.detectors import kernel_radius, kernels
 from tectum.hand import rect_polygon
 from tectum.raster import rasterise
 
-from conftest import ANG_TOL, POS_TOL, angle_diff as _angle_diff, bar as _bar, one as _one
+from conftest import ANG_TOL, POS_TOL, angle_diff as _angle_diff, bar as _bar, one as _one, sound_on_polygons
 
 CFG = tectum.ReflexConfig()
 
@@ -231,10 +231,10 @@ def test_nonfinite_or_empty_retina_is_not_valid():
 
 def test_too_wide_objects_are_not_valid():
     from tectum.sim.scenes import generate
-    rs = np.stack([s.retina for s in generate("too_wide", 12, seed=3)])
-    cmd = tectum.reflex(rs)
-    ok = jax.vmap(tectum.hand.sound)(jnp.asarray(rs), cmd)
-    assert not bool(jnp.any(cmd.valid & ~ok))  # never a valid command that is not sound
+    sc = generate("too_wide", 12, seed=3)
+    cmd = tectum.reflex(np.stack([s.retina for s in sc]))
+    ok = sound_on_polygons(sc, cmd)  # CONVENTIONS.md's reading on the true shape
+    assert not np.any(np.asarray(cmd.valid) & ~ok)  # never a valid command that is not sound
 
 
 # --- the paper's behaviours ------------------------------------------------------------------------
@@ -264,17 +264,19 @@ def test_fig6_picks_the_squared_off_upper_object_from_the_right():
 # --- soundness (Done means) -------------------------------------------------------------------------
 
 def _soundness(family, n, seed):
+    """Sound on the true shape (CONVENTIONS.md: polygons, not the retina's squares: the fit, on by
+    default, places fingers inside partly dark boundary squares)."""
     from tectum.sim.scenes import generate
-    rs = np.stack([s.retina for s in generate(family, n, seed=seed)]).astype(np.float32)
-    cmd = tectum.reflex(rs)
-    return float(np.mean(np.asarray(jax.vmap(tectum.hand.sound)(jnp.asarray(rs), cmd) & cmd.valid)))
+    sc = generate(family, n, seed=seed)
+    cmd = tectum.reflex(np.stack([s.retina for s in sc]).astype(np.float32))
+    return float(np.mean(sound_on_polygons(sc, cmd)))
 
 
 def test_commands_are_sound_on_single_graspable_objects():
     from tectum.sim.scenes import GRASPABLE
     rates = {f: _soundness(f, 24, seed=5) for f in GRASPABLE}
     print("soundness by family:", rates)
-    assert np.mean(list(rates.values())) >= 0.97
+    assert np.mean(list(rates.values())) >= 0.99  # issue 8: the families stay >= 99% sound
     assert min(rates.values()) >= 0.9
 
 
@@ -299,10 +301,11 @@ def test_small_objects_no_longer_get_the_hand_on_top():
     object". With the paper's spatial regions and palm averages that is what happens; with regions
     in pose space, averages of what the hand holds, and the footprint veto it does not."""
     from tectum.sim.scenes import generate
-    rs = [s.retina.astype(np.float32) for s in generate("small_blob", 12, seed=2)]
+    sc = generate("small_blob", 12, seed=2)
+    rs = [s.retina.astype(np.float32) for s in sc]
     spatial = CFG.replace(region_orients=8, veto=False)
     on_top = [float(max(f.palm, f.left, f.right)) > tectum.hand.FINGER_TOL
               for f in (tectum.hand.footprint(jnp.asarray(r), _paper_palm_average(r, spatial)) for r in rs)]
     assert np.mean(on_top) > 0.8
     cmd = tectum.reflex(np.stack(rs))
-    assert float(np.mean(np.asarray(jax.vmap(tectum.hand.sound)(jnp.asarray(np.stack(rs)), cmd)))) == 1.0
+    assert np.all(sound_on_polygons(sc, cmd))

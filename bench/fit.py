@@ -1,0 +1,187 @@
+"""bench.fit: the fit of the hand by negative information (``tectum.fit``, ``ReflexConfig(fit=True)``)
+against the footprint veto it replaces (``fit=False``), measured in one run: cost, soundness on the
+drawn families, and soundness on real objects of a training split. Issue 8's bounds.
+
+  python -m bench.fit cost --batches 256,1024 --repeats 9 --json bench/results/fit_cost_cpu.json
+  python -m bench.fit families --n 24 --json bench/results/fit_families.json
+  python -m bench.fit real --split urdf_train --n 48 --yardstick bench/results/real_urdf_train.json
+
+cost      per-scene time of ``tectum.reflex`` on 50 x 50 family scenes (``bench.reflex.scene_pool``) at
+          each batch, both configs compiled first, then ``--repeats`` rounds of paired, interleaved calls
+          (the order alternates each round); medians, and the median of the rounds' ratios. Issue 8: at
+          the best batch the fit no more than 1.5x slower per scene.
+families  soundness of both configs on every graspable drawn family (``tectum.sim.scenes.GRASPABLE``):
+          ``true`` by CONVENTIONS.md's reading on the scene's polygons (``sim.objects.sound_on_shape``,
+          exact areas), ``retina`` by ``tectum.hand.sound`` on the retina's squares (the footprint veto's
+          own square-level reading, which a sub-square fit is not bound by). Issue 8: >= 99% sound.
+real      on a training split's first ``--n`` objects in ``bench.real``'s seeded order: of those with a
+          sound pose by the exhaustive search on the true shape (graspable), the share each config grasps
+          soundly on the true shape, and the share it withholds (``valid=False``); of the others, the
+          share declined. The yardstick is read from a ``bench.real`` JSON of the same split, seed and
+          cell size where given (its ``exhaustive_on_shape`` records), else computed. Only training splits.
+
+Scenes-per-second are meaningful only as ratios within one run (the machine is shared). No trials here:
+physics is ``bench.real``'s.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+
+from bench import _common
+
+CONFIGS = ("off", "fit")
+
+
+def _configs():
+    import tectum
+
+    return {"off": tectum.ReflexConfig(fit=False), "fit": tectum.ReflexConfig(fit=True)}
+
+
+def cost(batches, repeats, seed=0):
+    """Per-scene seconds of both configs at each batch: paired interleaved rounds, medians."""
+    import jax
+
+    import tectum
+    from bench.reflex import scene_pool
+
+    cfgs = _configs()
+    out = {}
+    for b in batches:
+        pool, source = scene_pool(b, "sim", seed)
+        x = jax.device_put(pool)
+        run = {k: (lambda c: lambda: jax.block_until_ready(tectum.reflex(x, c)))(c) for k, c in cfgs.items()}
+        for f in run.values():  # compile and warm
+            f()
+            f()
+        t = {k: [] for k in cfgs}
+        for r in range(repeats):
+            for k in (CONFIGS if r % 2 == 0 else CONFIGS[::-1]):
+                t0 = time.perf_counter()
+                run[k]()
+                t[k].append((time.perf_counter() - t0) / b)
+        ratios = [f / o for f, o in zip(t["fit"], t["off"])]
+        out[str(b)] = {"per_scene_s": {k: float(np.median(v)) for k, v in t.items()},
+                       "ratio_of_medians": float(np.median(t["fit"]) / np.median(t["off"])),
+                       "median_ratio": float(np.median(ratios)), "ratios": ratios, "repeats": repeats,
+                       "scenes": source}
+        print(f"batch {b}: off {1e3 * np.median(t['off']):.3f} ms/scene, fit {1e3 * np.median(t['fit']):.3f} "
+              f"ms/scene, ratio {out[str(b)]['ratio_of_medians']:.3f} (median of rounds {np.median(ratios):.3f})",
+              flush=True)
+    best = {k: min(batches, key=lambda b: out[str(b)]["per_scene_s"][k]) for k in CONFIGS}
+    at_best = out[str(best["off"])]["per_scene_s"]["off"], out[str(best["fit"])]["per_scene_s"]["fit"]
+    return {"batches": out, "best_batch": best, "best_ratio": at_best[1] / at_best[0], "bound": 1.5}
+
+
+def _judge_true(geoms, cmd, shape):
+    from tectum.sim.objects import sound_on_shape
+
+    rows = np.stack([np.asarray(cmd.x), np.asarray(cmd.y), np.asarray(cmd.theta), np.asarray(cmd.width)], 1)
+    rows = rows.astype(np.float64)
+    ok = np.array([sound_on_shape(g, rows[i:i + 1], retina_shape=shape).sound[0] for i, g in enumerate(geoms)])
+    return ok & np.asarray(cmd.valid, bool)
+
+
+def families(n, seed):
+    """Soundness (true shape and retina squares) of both configs on every graspable drawn family."""
+    import jax
+    import jax.numpy as jnp
+    import shapely
+
+    import tectum
+    from tectum.sim import scenes
+
+    fams = list(scenes.GRASPABLE)
+    sc = {f: scenes.generate(f, n, seed=seed) for f in fams}
+    out = {}
+    for name, cfg in _configs().items():
+        per = {}
+        for f in fams:
+            rs = np.stack([s.retina for s in sc[f]]).astype(np.float32)
+            cmd = tectum.reflex(rs, cfg)
+            geoms = [shapely.union_all([shapely.Polygon(p) for p in s.polygons]) for s in sc[f]]
+            true = _judge_true(geoms, cmd, rs.shape[1:])
+            retina = np.asarray(jax.vmap(tectum.hand.sound)(jnp.asarray(rs), cmd)) & np.asarray(cmd.valid)
+            per[f] = {"valid": float(np.mean(cmd.valid)), "true": float(true.mean()), "retina": float(retina.mean())}
+        out[name] = {"families": per, **{k: float(np.mean([p[k] for p in per.values()])) for k in ("valid", "true", "retina")}}
+        print(name, {k: round(out[name][k], 4) for k in ("valid", "true", "retina")}, flush=True)
+    return {"n_per_family": n, "seed": seed, "configs": out, "bound": 0.99}
+
+
+def real(split, n, seed, cell, yardstick=None):
+    """Soundness on the true shape and withheld commands of both configs on a training split."""
+    import shapely  # noqa: F401  (sim.objects needs it)
+
+    import tectum
+    from tectum.sim import objects as so
+
+    if split not in ("urdf_train", "rgb_train"):
+        raise SystemExit("bench.fit real develops on the training splits only (urdf_train, rgb_train)")
+    known = {}
+    if yardstick:
+        y = json.load(open(yardstick))
+        if (y["split"], y["seed"], y.get("cell_cm", 1.0)) != (split, seed, cell):
+            raise SystemExit(f"{yardstick} is of another split, seed or cell size")
+        known = {r["name"]: r["exhaustive_on_shape"]["sound"] for r in y["records"]}
+    names = so.names(split)
+    order = np.random.default_rng(seed).permutation(len(names))[:n]
+    objs, graspable = [], []
+    for i in order:
+        try:
+            o = so.load_object(split, names[i], seed, cell=cell)
+        except ValueError:
+            continue
+        if yardstick and o.name not in known:
+            continue  # bench.real skipped it (does not fit, or in pieces)
+        objs.append(o)
+        graspable.append(known[o.name] if o.name in known else bool(so.exhaustive_on_shape(o).sound))
+    g = np.array(graspable, bool)
+    rs = np.stack([o.retina for o in objs]).astype(np.float32)
+    out = {}
+    for name, cfg in _configs().items():
+        cmd = tectum.reflex(rs, cfg)
+        v = np.asarray(cmd.valid, bool)
+        true = _judge_true([o.shape for o in objs], cmd, rs.shape[1:])
+        out[name] = {"graspable_sound": float(true[g].mean()), "graspable_withheld": int((~v & g).sum()),
+                     "graspable_issued_unsound": int((v & ~true & g).sum()),
+                     "ungraspable_declined": float((~v[~g]).mean()) if (~g).any() else None,
+                     "per_object": [{"name": o.name, "graspable": bool(gg), "valid": bool(vv), "sound": bool(tt)}
+                                    for o, gg, vv, tt in zip(objs, g, v, true)]}
+        print(f"{split} {name}: graspable {int(g.sum())}/{len(objs)}, sound {out[name]['graspable_sound']:.3f}, "
+              f"withheld {out[name]['graspable_withheld']}, issued unsound {out[name]['graspable_issued_unsound']}, "
+              f"ungraspable declined {out[name]['ungraspable_declined']}", flush=True)
+    return {"split": split, "seed": seed, "cell_cm": cell, "objects": len(objs), "graspable": int(g.sum()),
+            "yardstick": yardstick or "exhaustive_on_shape, computed", "configs": out, "target": 0.97}
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(prog="python -m bench.fit", description=__doc__.split("\n\n")[0])
+    p.add_argument("what", choices=("cost", "families", "real"))
+    p.add_argument("--batches", default="256,1024")
+    p.add_argument("--repeats", type=int, default=9)
+    p.add_argument("--n", type=int, default=24)
+    p.add_argument("--seed", type=int, default=None, help="default: 5 (families), 0 (cost, real)")
+    p.add_argument("--split", default="urdf_train", choices=("urdf_train", "rgb_train"))
+    p.add_argument("--cell", type=float, default=1.0)
+    p.add_argument("--yardstick", default=None, help="a bench.real JSON of the same split, seed and cell")
+    p.add_argument("--json", default=None)
+    a = p.parse_args(argv)
+    _common.use_cache()
+    result = {"program": f"bench.fit {a.what}", "machine": _common.machine()}
+    if a.what == "cost":
+        result.update(cost([int(b) for b in a.batches.split(",")], a.repeats, 0 if a.seed is None else a.seed))
+    elif a.what == "families":
+        result.update(families(a.n, 5 if a.seed is None else a.seed))
+    else:
+        result.update(real(a.split, a.n, 0 if a.seed is None else a.seed, a.cell, a.yardstick))
+    if a.json:
+        _common.write_json(a.json, result)
+    return result
+
+
+if __name__ == "__main__":
+    main()
