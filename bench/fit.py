@@ -42,7 +42,7 @@ def _configs():
     return {"off": tectum.ReflexConfig(fit=False), "fit": tectum.ReflexConfig(fit=True)}
 
 
-def cost(batches, repeats, seed=0):
+def cost(batches, repeats, seed=0, write=None):
     """Per-scene seconds of both configs at each batch: paired interleaved rounds, medians."""
     import jax
 
@@ -72,6 +72,8 @@ def cost(batches, repeats, seed=0):
         print(f"batch {b}: off {1e3 * np.median(t['off']):.3f} ms/scene, fit {1e3 * np.median(t['fit']):.3f} "
               f"ms/scene, ratio {out[str(b)]['ratio_of_medians']:.3f} (median of rounds {np.median(ratios):.3f})",
               flush=True)
+        if write:
+            write({"batches": out})
     best = {k: min(batches, key=lambda b: out[str(b)]["per_scene_s"][k]) for k in CONFIGS}
     at_best = out[str(best["off"])]["per_scene_s"]["off"], out[str(best["fit"])]["per_scene_s"]["fit"]
     return {"batches": out, "best_batch": best, "best_ratio": at_best[1] / at_best[0], "bound": 1.5}
@@ -173,7 +175,8 @@ def main(argv=None):
     _common.use_cache()
     result = {"program": f"bench.fit {a.what}", "machine": _common.machine()}
     if a.what == "cost":
-        result.update(cost([int(b) for b in a.batches.split(",")], a.repeats, 0 if a.seed is None else a.seed))
+        partial = (lambda r: _common.write_json(a.json, {**result, **r, "partial": True})) if a.json else None
+        result.update(cost([int(b) for b in a.batches.split(",")], a.repeats, 0 if a.seed is None else a.seed, partial))
     elif a.what == "families":
         result.update(families(a.n, 5 if a.seed is None else a.seed))
     else:

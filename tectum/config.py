@@ -59,6 +59,11 @@ class ReflexConfig(HandDimensions):
         ``n_orient`` gives the paper's purely spatial regions).
       veto: check the hand's footprint at the command against the retina and fall back or withhold
         it (the negative information the paper asks for; ``False`` gives the paper's bare average).
+      fit: with ``veto``, fit the hand of the command to the object by negative information
+        (``tectum.fit``: palm stand-off for fingertip grasps of short parts, centring, the widest sound
+        opening, judged on a sub-square picture of the partly dark squares; unseen squares never
+        empty); ``False`` gives the square-level footprint veto (``tectum.hand.clear``) of the bare
+        command.
       adapt: run the retina's adaptation stage (``tectum.adapt``: table level removed, Weber contrast,
         contrast gain control) before the detectors; ``False`` gives the paper's raw retina. The
         identity on an exact retina.
@@ -90,7 +95,7 @@ class ReflexConfig(HandDimensions):
     region_orients: int = dataclasses.field(default=3, metadata=dict(static=True))
     veto: bool = dataclasses.field(default=True, metadata=dict(static=True))
     adapt: bool = dataclasses.field(default=True, metadata=dict(static=True))
-    fit: bool = dataclasses.field(default=False, metadata=dict(static=True))
+    fit: bool = dataclasses.field(default=True, metadata=dict(static=True))
     surround: int = dataclasses.field(default=12, metadata=dict(static=True))
     inhibition: Any = 2.0
     temperature: Any = 0.002

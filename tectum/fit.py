@@ -38,8 +38,14 @@ square's proportion (closed form below). The hand's parts are integrated over th
 at ``1 / SAMPLES`` spacing, so a finger that clears the object's edge inside a partly covered square is
 not charged with the square's darkness, and a tight fit (an object a few tenths under the maximum
 opening) is judged at the precision of the edge, not of the square. Squares that are full, empty or
-have no gradient (an isolated partial square) keep their plain darkness. What lies beyond the retina
-is unknown, and counts as dark: a hand that reaches off the retina is not sound (CONVENTIONS.md).
+have no gradient (an isolated partial square) keep their plain darkness. What lies beyond the retina,
+or on squares it did not see (``seen``), is unknown, not empty (CONVENTIONS.md): the picture carries
+the seen mask as a fourth channel, the fingers and the palm together may reach at most
+``tectum.hand.UNSEEN_TOL`` onto unknown ground, and the slot finds no object there.
+
+Candidates (``candidates``, ``choose``): the averaged command first; where it has no sound pose, the
+region's most excited cell's command (and, with ``TURNS``, each turned by a few degrees). The later
+candidates are fitted only where a lane of the pass still needs them. Measurements: docs/measurements.md.
 
 Offset of a half-plane edge: for a unit square and unit normal ``n``, ``a = max(|n_x|, |n_y|)``,
 ``b = min``, the area beyond ``n . u > tau`` (``u`` from the square's centre) is

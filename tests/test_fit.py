@@ -59,3 +59,47 @@ def test_serial_ramps_equal_parallel():
     plain = ~edge
     np.testing.assert_allclose(dense[..., 2][plain], retina[plain], atol=1e-6)
     assert np.all(dense[..., :2][plain] == 0)
+
+
+def _tight_bars():
+    """Bars 10 long and 4.4-4.6 wide (0.2-0.3 spare a side in the 5-wide hand) at four angles."""
+    from tectum.hand import rect_polygon
+    from tectum.sim.scenes import Scene
+
+    out = []
+    for w, th in ((4.5, 0.3), (4.6, 1.1), (4.4, 2.0), (4.5, 0.0)):
+        p = rect_polygon(th, (25.0, 25.0), (-5, 5, -w / 2, w / 2))
+        out.append(Scene([p], rasterise([p]), "tight"))
+    return out
+
+
+def test_tight_fits_are_grasped_at_sub_square_precision():
+    """Issue 8's tight fits: the footprint veto's square-level reading declines all four bars (a finger
+    on a partly covered boundary square is charged its whole darkness); the fit grasps at least three
+    soundly on the true polygons. (The fourth, at 63 degrees, gets an averaged angle 18 degrees off its
+    axis: the fit's picture puts a finger at 0.36 of a square on the true shape, over the 0.3 allowed.)"""
+    import tectum
+    from conftest import sound_on_polygons
+
+    sc = _tight_bars()
+    rs = np.stack([s.retina for s in sc]).astype(np.float32)
+    veto = tectum.reflex(rs, tectum.ReflexConfig(fit=False))
+    assert not np.any(np.asarray(veto.valid))
+    fitted = tectum.reflex(rs, tectum.ReflexConfig(fit=True))
+    assert sound_on_polygons(sc, fitted).sum() >= 3
+    assert np.all(np.asarray(fitted.width)[sound_on_polygons(sc, fitted)] > 4.4)  # opened wide
+
+
+def test_footprint_veto_serial_equals_parallel():
+    """With ``fit=False`` (the square-level footprint veto of the bare command) the serial organisation
+    still mirrors the sheets."""
+    import tectum
+    from tectum.sim import scenes
+    from test_serial import agree
+
+    cfg = tectum.ReflexConfig(fit=False)
+    sc = [s for f in ("bar", "lumpy", "two", "too_wide") for s in scenes.generate(f, 3, seed=11)]
+    rs = np.stack([s.retina for s in sc]).astype(np.float32)
+    par = tectum.reflex(rs, cfg)
+    ok = [agree(tectum.GraspCommand(*(np.asarray(v)[k] for v in par)), serial.reflex(rs[k], cfg)) for k in range(len(rs))]
+    assert np.mean(ok) >= 11 / 12, ok
