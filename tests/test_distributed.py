@@ -1,7 +1,9 @@
 """Two CPU processes on JAX's distributed runtime (a coordinator on the loopback address,
-``bench.distributed``), each holding part of a batch: the gathered reflex commands and MJX trial
-outcomes equal one process's. Slow: process 1 compiles its programs afresh every time (JAX's persistent
-cache is written by process 0 only, and on the CPU its key holds the device assignment)."""
+``bench.distributed``), each holding part of a batch: the gathered reflex commands equal one process's.
+Slow: process 1 compiles its programs afresh every time (JAX's persistent cache is written by process 0
+only, and on the CPU its key holds the device assignment). MJX trials sharded over a device mesh are
+tested in one process (tests/test_bench.py, two host devices): the same ``tectum.shard`` rows, and an
+MJX compile in a second process cost this test 2-4 minutes of the suite's 15."""
 import json
 import os
 import subprocess
@@ -12,9 +14,7 @@ import numpy as np
 import pytest
 from conftest import POS_TOL, ROOT
 
-LIFT_TOL = 0.5  # cm: MJX against itself at another batch width (tests/test_bench.py)
-
-# Both processes: the same scenes; process 0 holds the first 5 retinas and 3 trials, process 1 the rest
+# Both processes: the same scenes; process 0 holds the first 5 retinas, process 1 the rest
 # (unequal parts, so the padding to a common length is exercised).
 WORKER = textwrap.dedent("""
     import json, os, sys
@@ -22,24 +22,17 @@ WORKER = textwrap.dedent("""
     assert initialize()
     import jax, numpy as np
     import tectum
-    from bench import _trials
     from tectum.shard import all_rows, reflex_local
-    from tectum.sim import trials
+    from tectum.sim import scenes
     assert jax.process_count() == 2 and len(jax.devices()) == 2 * jax.local_device_count()
     p = jax.process_index()
-    sc = _trials.generate("bar", 3, seed=3) + _trials.generate("two", 4, seed=3)
+    sc = scenes.generate("bar", 3, seed=3) + scenes.generate("two", 4, seed=3)
     retina = np.stack([s.retina for s in sc] + [np.zeros((50, 50))]).astype(np.float32)  # 8, one empty
     r_part = retina[:5] if p == 0 else retina[5:]
     cmd = all_rows(reflex_local(r_part))
-    t_part = slice(0, 3) if p == 0 else slice(3, 7)
-    objs = [s.polygons for s in sc][t_part]
-    tcmd = jax.tree_util.tree_map(lambda a: np.asarray(a)[:7][t_part], cmd)
-    setup = trials.prepare(objs, tcmd)
-    res = all_rows(trials.outcome(setup, trials.run(setup, devices=jax.devices())))
     if p == 0:
         with open(os.environ["TECTUM_TEST_OUT"], "w") as fh:
             json.dump({"cmd": {k: np.asarray(v).tolist() for k, v in cmd._asdict().items()},
-                       "success": res.success.tolist(), "lift": res.lift.tolist(),
                        "devices": [str(d) for d in jax.devices()]}, fh)
 """)
 
@@ -49,8 +42,7 @@ def test_two_processes_equal_one(tmp_path):
     import jax
 
     import tectum
-    from bench import _trials
-    from tectum.sim.trials import grasp_trials
+    from tectum.sim import scenes
 
     out = tmp_path / "two.json"
     env = dict(os.environ, JAX_PLATFORMS="cpu", TECTUM_TEST_OUT=str(out), PYTHONPATH=ROOT,
@@ -64,17 +56,13 @@ def test_two_processes_equal_one(tmp_path):
     two = json.loads(out.read_text())
     assert len(two["devices"]) == 2
 
-    sc = _trials.generate("bar", 3, seed=3) + _trials.generate("two", 4, seed=3)
+    sc = scenes.generate("bar", 3, seed=3) + scenes.generate("two", 4, seed=3)
     retina = np.stack([s.retina for s in sc] + [np.zeros((50, 50))]).astype(np.float32)
     one = jax.tree_util.tree_map(np.asarray, tectum.reflex(retina))
     assert two["cmd"]["valid"] == one.valid.tolist()
     assert not one.valid[-1] and one.valid[:7].all()
     for f in ("x", "y", "theta", "width", "strength"):
         np.testing.assert_allclose(two["cmd"][f], getattr(one, f), rtol=1e-6, atol=POS_TOL, err_msg=f)
-    ref = grasp_trials([s.polygons for s in sc], jax.tree_util.tree_map(lambda a: a[:7], one))
-    assert two["success"] == ref.success.tolist()
-    assert ref.success.sum() >= 4, "the reflex grasps most bars and pairs: a trivial all-fail would agree"
-    assert np.nanmax(np.abs(np.array(two["lift"], float) - ref.lift)) <= LIFT_TOL
 
 
 def test_global_batch_pads_and_local_rows_reads_back():

@@ -2,6 +2,7 @@
 without outputs."""
 from pathlib import Path
 
+import jax
 import nbformat
 import pytest
 from nbclient import NotebookClient
@@ -28,6 +29,10 @@ def test_stored_without_outputs(path):
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
 def test_notebook_executes(path, tmp_path, monkeypatch):
     monkeypatch.setenv("TECTUM_NB_SMALL", "1")
+    # the kernel reads the suite's persistent compilation cache (conftest): the reflex programs the
+    # tests compiled for the same shapes are not compiled again
+    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", jax.config.jax_compilation_cache_dir)
+    monkeypatch.setenv("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "1")
     book = nbformat.read(path, as_version=4)
     # run in a scratch folder: notebooks that write files (03's GIF) leave nothing in the checkout
     client = NotebookClient(book, timeout=CELL_TIMEOUT, kernel_name="python3",
