@@ -8,7 +8,9 @@ and compute per grasp, for every scene family and every method of ``bench.baseli
 
 Per family and method (every rate over all scenes of the family; a command that is not ``valid``
 counts as unsound, unsuccessful and not between):
-  soundness   ``tectum.hand.sound`` on the scene's retina.
+  soundness   CONVENTIONS.md's reading on the scene's true polygons (``tectum.sim.objects.sound_on_scenes``:
+              exact areas); ``soundness_retina`` beside it, ``tectum.hand.sound`` on the retina's squares
+              (which charges a finger with the whole darkness of a partly covered edge square).
   success     the grasp trial (``sim.trials`` protocol) succeeded; ``engine`` says MJX or native MuJoCo.
   empty_slot  an attempted command whose slot holds less than ``SLOT_MIN`` (one square) of darkness.
   between     (scenes of >= 2 objects) an empty slot whose centre lies inside the convex hull of the
@@ -63,6 +65,7 @@ import numpy as np
 
 from bench import _common, _heights, _trials, baselines
 from tectum.sim import scenes as sim_scenes
+from tectum.sim.objects import sound_on_scenes
 from tectum.sim.trials import TrialConfig
 from tectum import GraspCommand, ReflexConfig
 from tectum import reflex as tectum_reflex
@@ -356,9 +359,11 @@ def main(argv=None):
             fam_out[m] = {"soundness": ok.mean(), "valid": valid.mean(), "empty_slot": empty.mean(),
                           "between": _between(polys, cmd, slot, valid, rcfg).mean(),
                           "seconds_per_grasp": secs / len(sc)}
+            fam_out[m]["soundness_retina"] = fam_out[m]["soundness"]
             if fam in REAL:
-                fam_out[m]["soundness_retina"] = fam_out[m]["soundness"]
                 fam_out[m]["soundness"] = real.sound_true(objs, cmd, rcfg).mean()
+            else:
+                fam_out[m]["soundness"] = sound_on_scenes(sc, cmd, rcfg.hand).mean()
             cmds.append(cmd)
             if m not in result["compute"]:
                 flops, nbytes = baselines.flops_per_grasp(m, retina.shape[1:], rcfg)

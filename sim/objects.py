@@ -75,7 +75,7 @@ from .scenes import Scene
 
 __all__ = ["SPLITS", "TRAINING", "HELD_OUT", "FAMILIES", "VAL_FRACTION", "RGB_DENSITY", "RealObject",
            "ObjectSetUnavailable", "cache_dir", "names", "load", "load_object", "trial_config",
-           "grasp_trials", "sound_on_shape", "ShapeFootprint", "exhaustive_on_shape", "ShapeSearch",
+           "grasp_trials", "sound_on_shape", "sound_on_scenes", "ShapeFootprint", "exhaustive_on_shape", "ShapeSearch",
            "FINGER_FRAC", "PALM_FRAC", "SLOT_FRAC", "INNER_FRAC"]
 
 VAL_FRACTION = 0.2
@@ -519,6 +519,28 @@ def _verdict(slot, inner, left, right, palm, inside, width, l, fw):
     return ((left <= FINGER_FRAC * l * fw) & (right <= FINGER_FRAC * l * fw)
             & (palm <= PALM_FRAC * fw * (width + 2 * fw)) & (slot >= SLOT_FRAC * l * width)
             & (inner >= INNER_FRAC * l / 2 * width) & inside)
+
+
+def sound_on_scenes(scenes, commands, hand=None) -> np.ndarray:
+    """``[n]`` bool: each command valid and sound on its scene's true polygons, CONVENTIONS.md's reading
+    (``sound_on_shape`` on the union of the scene's polygons, exact areas; not the retina's squares).
+
+    Args:
+      scenes: ``n`` ``tectum.sim.scenes.Scene`` (their ``polygons`` and ``retina`` shape are read).
+      commands: a ``GraspCommand`` with leaves ``[n]`` (or ``[n, 4]`` rows, all taken as valid).
+      hand: ``tectum.hand.Hand`` (default: the paper's).
+    """
+    import shapely
+
+    from tectum.hand import Hand
+
+    hand = hand or Hand()
+    rows, valid = _as_rows(commands, len(scenes))
+    ok = [sound_on_shape(shapely.union_all([shapely.Polygon(p) for p in s.polygons]), rows[i:i + 1],
+                         retina_shape=s.retina.shape, max_opening=hand.max_opening,
+                         finger_length=hand.finger_length, finger_width=hand.finger_width).sound[0]
+          for i, s in enumerate(scenes)]
+    return np.array(ok, bool) & valid
 
 
 def sound_on_shape(obj, commands, retina_shape=None, max_opening: float = 5.0, finger_length: float = 5.0,

@@ -49,15 +49,11 @@ def one(tree, i):
 
 def sound_on_polygons(scene_list, cmd) -> np.ndarray:
     """``[n]`` bool: each command of ``cmd`` (a ``GraspCommand`` ``[n]``) valid and sound by
-    CONVENTIONS.md's reading on its scene's true polygons (``sim.objects.sound_on_shape``: exact areas,
-    not the retina's squares). Skips the test where shapely (the ``objects`` extra) is missing."""
+    CONVENTIONS.md's reading on its scene's true polygons (``tectum.sim.objects.sound_on_scenes``).
+    Skips the test where shapely (the ``objects`` extra) is missing."""
     import pytest
 
-    shapely = pytest.importorskip("shapely")
-    from tectum.sim.objects import sound_on_shape
+    pytest.importorskip("shapely")
+    from tectum.sim.objects import sound_on_scenes
 
-    rows = np.stack([np.asarray(getattr(cmd, f)) for f in ("x", "y", "theta", "width")], -1).astype(np.float64)
-    rows = rows.reshape(-1, 4)
-    ok = [sound_on_shape(shapely.union_all([shapely.Polygon(p) for p in s.polygons]), rows[i:i + 1],
-                         retina_shape=s.retina.shape).sound[0] for i, s in enumerate(scene_list)]
-    return np.array(ok, bool) & np.asarray(cmd.valid, bool).reshape(-1)
+    return sound_on_scenes(scene_list, jax.tree_util.tree_map(lambda v: np.asarray(v).reshape(-1), cmd))
