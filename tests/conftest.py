@@ -45,3 +45,15 @@ def bar_retina(theta=0.3, centre=(25.0, 25.0), length=10.0, width=2.0, shape=(50
 def one(tree, i):
     """Entry ``i`` of every leaf of ``tree`` (a ``GraspCommand`` of a batch)."""
     return jax.tree_util.tree_map(lambda v: v[i], tree)
+
+
+def sound_on_polygons(scene_list, cmd) -> np.ndarray:
+    """``[n]`` bool: each command of ``cmd`` (a ``GraspCommand`` ``[n]``) valid and sound by
+    CONVENTIONS.md's reading on its scene's true polygons (``tectum.sim.objects.sound_on_scenes``).
+    Skips the test where shapely (the ``objects`` extra) is missing."""
+    import pytest
+
+    pytest.importorskip("shapely")
+    from tectum.sim.objects import sound_on_scenes
+
+    return sound_on_scenes(scene_list, jax.tree_util.tree_map(lambda v: np.asarray(v).reshape(-1), cmd))
