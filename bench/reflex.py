@@ -19,6 +19,13 @@ Stages, in order, the JSON rewritten (atomically) after each:
              the hand's scale), the reflex and GG-CNN at one batch and at one scene, with their FLOP
              and bytes per scene; ``reflex_over_peer`` is the throughput ratio (> 1: the reflex wins).
 
+The height reflex (``tectum.reflex_height``, issue 12) is timed beside it at every batch size of the
+batches stage, in the same run, on the same scenes as height maps (each scene's objects prisms of one
+height, 4-10 cm, drawn per scene): the two programs' calls alternate, ``height_scenes_per_s`` and
+``height_cost_ratio`` (the darkness reflex's median scenes/s over the height reflex's, paired calls:
+per scene at that batch; the issue's target is at most 3 at batch). ``--no-height`` skips it; ``--tiny``
+times it at the largest batch only; not with ``--devices all``.
+
 Scenes are ``sim.scenes`` families (loaded without MuJoCo) or, with ``--scenes synthetic``, rasterised
 random bars. ``--devices all`` shards each batch over every local device (``tectum.shard``). Writes
 JSON and a PNG plot beside it.
@@ -96,6 +103,18 @@ def _latency(jax, fn, x, calls):
     return lat
 
 
+def _paired(f, g, min_rep, min_s):
+    """Median wall times of ``f()`` and ``g()`` (each blocking) over alternating calls, and the pairs:
+    under a load that drifts, both programs meet the same machine."""
+    tf, tg, start = [], [], time.perf_counter()
+    while len(tf) < max(min_rep, 5) or (time.perf_counter() - start < 2 * min_s and len(tf) < 1000):
+        for fn, out in ((f, tf), (g, tg)):
+            t0 = time.perf_counter()
+            fn()
+            out.append(time.perf_counter() - t0)
+    return float(np.median(tf)), float(np.median(tg)), len(tf)
+
+
 def _per_scene(cost, n):
     return {k: (v / n if v is not None and k != "temp_bytes" else v) for k, v in cost.items()}
 
@@ -119,6 +138,7 @@ def main(argv=None) -> dict:
     p.add_argument("--latency-calls", type=int, default=None)
     p.add_argument("--json", type=str, default=None, help="write results here (and a PNG beside it)")
     p.add_argument("--png", type=str, default=None)
+    p.add_argument("--no-height", action="store_true", help="do not time the height reflex beside it")
     args = p.parse_args(argv)
 
     if args.device:
@@ -163,6 +183,11 @@ def main(argv=None) -> dict:
         "versions": _common.machine(jax.devices())["versions"], "datasheet": roofline.peak(dev.device_kind),
         "scenes_per_s": {}, "compile_s": {}, "repeats": {}, "lane_chunk": {},
     }
+    if not args.no_height:
+        result.update(height_scenes_per_s={}, height_compile_s={}, height_cost_ratio={}, height_paired_calls={})
+        heights_pool = jax.device_put(jnp.asarray(
+            pool * np.random.default_rng(1).uniform(4.0, 10.0, (len(pool), 1, 1)).astype(np.float32)))
+        run_height = jax.jit(lambda x: tectum.reflex_height(x, tectum.HeightConfig(reflex=cfg)))
     save = lambda: _common.write_json(args.json, result)
     prog = _common.Progress(len(batches) + 4 + len(sizes), "ceilings")
 
@@ -196,6 +221,18 @@ def main(argv=None) -> dict:
         result["scenes_per_s"][str(bsz)] = bsz / t
         result["repeats"][str(bsz)] = reps
         result["lane_chunk"][str(bsz)] = lane_chunk(bsz, pool.shape[1:], backend)
+        if not args.no_height and args.devices != "all" and (not args.tiny or bsz == batches[-1]):
+            xh = _device_batch(jax, heights_pool, bsz)
+            t0 = time.perf_counter()
+            compiled_h = run_height.lower(xh).compile()
+            result["height_compile_s"][str(bsz)] = time.perf_counter() - t0
+            call_h = lambda: jax.block_until_ready(compiled_h(xh))
+            call_h()
+            td, th, n_pairs = _paired(call, call_h, min_rep, min_s)
+            result["height_scenes_per_s"][str(bsz)] = bsz / th
+            result["height_cost_ratio"][str(bsz)] = th / td
+            result["height_paired_calls"][str(bsz)] = n_pairs
+            del xh
         del x
         save()
         prog.update(1, f"batch {bsz}: {bsz / t:,.0f}/s")
@@ -321,9 +358,12 @@ def _table(r: dict) -> str:
              f"matmul {r['matmul_gflops']:.1f} GFLOP/s, copy {r['copy_gbs']:.1f} GB/s"
              + (f"; datasheet {r['datasheet']['fp32_tflops']} TFLOP/s FP32, {r['datasheet']['mem_tbs']} TB/s"
                 if r.get("datasheet") else ""),
-             f"{'batch':>8} {'scenes/s':>13} {'compile s':>10} {'pass':>6}"]
+             f"{'batch':>8} {'scenes/s':>13} {'compile s':>10} {'pass':>6}"
+             + (f" {'height/s':>10} {'height cost x':>14}" if r.get("height_scenes_per_s") else "")]
+    hs = r.get("height_scenes_per_s") or {}
     for b, v in r["scenes_per_s"].items():
-        lines.append(f"{b:>8} {v:>13,.0f} {r['compile_s'][b]:>10.2f} {r['lane_chunk'][b]:>6}")
+        extra = f" {hs[b]:>10,.0f} {r['height_cost_ratio'][b]:>14.2f}" if b in hs else ""
+        lines.append(f"{b:>8} {v:>13,.0f} {r['compile_s'][b]:>10.2f} {r['lane_chunk'][b]:>6}" + extra)
     ser = r.get("serial_scenes_per_s")
     lines.append(f"serial (tectum.serial.reflex): {ser:,.1f} scenes/s; speedup_vs_serial {r['speedup_vs_serial']:,.0f}"
                  if ser else "serial: not run")

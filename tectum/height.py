@@ -252,9 +252,17 @@ def _command_lanes(height, config):
     return _stages(height, config)[1]
 
 
+# Maps per pass of the lane program on the CPU: as many as the darkness reflex's retinas (``LANE_CHUNK``),
+# a pass of 32 maps holding 96 lanes. Passes of 32 // n_slices maps (as many lanes as the darkness
+# reflex's) ran 1.4x slower at batch 64 (4.3x the darkness reflex's cost against 3.1x, one run, paired
+# calls; docs/measurements.md); our reading: the slices' mixing and the motor stage run on one lane a
+# map, and 10 lanes fill the vector units badly.
+LANES_PER_MAP = 1
+
+
 @jax.jit
 def _reflex_height(height, config):
-    return over_lanes(_command_lanes, (height,), config, lanes_per_sheet=config.n_slices)
+    return over_lanes(_command_lanes, (height,), config, lanes_per_sheet=LANES_PER_MAP)
 
 
 def _check(height) -> jnp.ndarray:

@@ -25,3 +25,4 @@ def test_bench_reflex_tiny_writes_json_and_plot(tmp_path):
     assert r["latency_ms_p99"] >= r["latency_ms_p50"] > 0
     assert (tmp_path / "reflex.png").stat().st_size > 0
     assert "speedup_vs_serial" in proc.stdout
+    assert set(r["height_cost_ratio"]) == {"3"} and r["height_cost_ratio"]["3"] > 0  # issue 12: timed beside it
