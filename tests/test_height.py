@@ -82,9 +82,11 @@ def _standing_prisms(seed):
     return out
 
 
-@pytest.mark.xfail(strict=False, reason="measured 64/66 (97.0%) on this seed, 65/66 on another, under the "
-                   "issue's 98%: in three-object scenes of different heights a neighbour 2 cm away enters an "
-                   "edge square's 3 x 3 neighbourhood and the two-level reading takes its top (issue 12, open)")
+@pytest.mark.xfail(strict=False, reason="issue 12, open: 258/264 (97.7%) over seeds 21-24, under the issue's 98%. "
+                   "On all 6 misses the height reflex equals the darkness reflex fed the lowest slice's obstacle "
+                   "sheet: the cause is that sheet's error (0.03-2.9 squares of area in all), where no square of a "
+                   "3 x 3 neighbourhood shows the object's top (corners; a thin bar with no square fully covered), "
+                   "on near-ties that 0.03 squares of area flip. docs/measurements.md")
 def test_height_reflex_gives_the_darkness_command_on_standing_prisms():
     pairs = _standing_prisms(seed=21)
     r = np.stack([p[0] for p in pairs]).astype(np.float32)
