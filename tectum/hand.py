@@ -162,7 +162,7 @@ class Footprint(NamedTuple):
 _SUB = 8  # quadrature points per unit length
 
 
-def footprint(retina: jax.Array, command, hand: Hand = HAND, seen=None) -> Footprint:
+def footprint(retina: jax.Array, command, hand: Hand = HAND, seen=None, slot_retina=None) -> Footprint:
     """Dark area under the slot, its inner half, both fingers and the palm for one command (on seen
     squares), and ``unseen``: the area of both fingers and the palm on squares the retina did not see.
 
@@ -171,6 +171,8 @@ def footprint(retina: jax.Array, command, hand: Hand = HAND, seen=None) -> Footp
       command: anything with ``x, y, theta, width`` scalars (a ``GraspCommand``) in retina units.
       hand: the ``Hand`` (or a config carrying one).
       seen: ``[H, W]`` bool, the squares the retina saw (default: all); outside the retina is unseen.
+      slot_retina: ``[H, W]``, what the slot and its inner half read (default: ``retina``; the height
+        reflex's grip sheet, where the fingers and palm read its obstacle sheet).
     Returns:
       ``Footprint`` of scalars, in retina squares. Quadrature: ``_SUB`` points per unit along each
       side of every part (exact up to the parts' edges, error below 1/_SUB of the perimeter).
@@ -182,7 +184,7 @@ def footprint(retina: jax.Array, command, hand: Hand = HAND, seen=None) -> Footp
     half = width / 2.0
     c, s = jnp.cos(command.theta), jnp.sin(command.theta)
 
-    def overlap(s0, s1, t0, t1, ns, nt):
+    def overlap(s0, s1, t0, t1, ns, nt, retina=retina):
         # ns x nt midpoints of the rectangle; the rectangle's size may be traced (t depends on width).
         fs = (jnp.arange(ns) + 0.5) / ns
         ft = (jnp.arange(nt) + 0.5) / nt
@@ -207,8 +209,8 @@ def footprint(retina: jax.Array, command, hand: Hand = HAND, seen=None) -> Footp
     left, right, palm = (overlap(0.0, l, half, half + fw, n_l, n_f), overlap(0.0, l, -half - fw, -half, n_l, n_f),
                          overlap(-fw, 0.0, -half - fw, half + fw, n_f, n_w))
     return Footprint(
-        slot=overlap(0.0, l, -half, half, n_l, n_w)[0],
-        inner=overlap(0.0, l / 2, -half, half, n_l // 2 + 1, n_w)[0],
+        slot=overlap(0.0, l, -half, half, n_l, n_w, retina if slot_retina is None else slot_retina)[0],
+        inner=overlap(0.0, l / 2, -half, half, n_l // 2 + 1, n_w, retina if slot_retina is None else slot_retina)[0],
         left=left[0], right=right[0], palm=palm[0],
         unseen=left[1] + right[1] + palm[1],
     )
@@ -235,7 +237,7 @@ def clear_each(retina, commands, config, seen=None, test=clear) -> jax.Array:
     return jax.vmap(each, in_axes=(2, 1, None, 2), out_axes=1)(retina, commands, config, seen)
 
 
-def sound(retina: jax.Array, command, hand: Hand = HAND, seen=None) -> jax.Array:
+def sound(retina: jax.Array, command, hand: Hand = HAND, seen=None, slot_retina=None) -> jax.Array:
     """Whether a command is geometrically sound (CONVENTIONS.md): both fingers and the palm on
     (nearly) empty, seen retina (at most ``UNSEEN_TOL`` of them outside the retina or on squares not
     ``seen``: what the retina does not show is unknown, not empty), the slot holding a real part of an
@@ -247,12 +249,13 @@ def sound(retina: jax.Array, command, hand: Hand = HAND, seen=None) -> jax.Array
       command: ``x, y, theta, width`` scalars.
       hand: the ``Hand`` (or a config carrying one).
       seen: ``[H, W]`` bool, the squares the retina saw (default: all of them).
+      slot_retina: what the slot reads, if not ``retina`` (``footprint``).
     Returns:
       bool scalar.
     """
     hand = as_hand(hand)
     max_opening = hand.max_opening
-    f = footprint(retina, command, hand, seen)
+    f = footprint(retina, command, hand, seen, slot_retina)
     finite = jnp.isfinite(command.x) & jnp.isfinite(command.y) & jnp.isfinite(command.theta) & jnp.isfinite(command.width)
     ok_width = (command.width > 0) & (command.width <= max_opening + 1e-4)
     return (finite & ok_width & (f.left <= FINGER_TOL) & (f.right <= FINGER_TOL) & (f.palm <= PALM_TOL)

@@ -61,7 +61,7 @@ from tectum._lanes import command_from_openings, orient_finger_room, orient_sele
 from tectum._numerics import padded, shifted_sum
 from tectum.config import ReflexConfig
 from tectum.detectors import fire, kernel_radius, tap_program
-from tectum.hand import clear as footprint_clear
+from tectum.hand import sound
 from tectum.reflex import over_lanes
 
 __all__ = ["HeightConfig", "HeightCommand", "HeightSheets", "occupancy", "height_slices", "tongue_and_bound",
@@ -195,10 +195,11 @@ def tongue_and_bound(grip, obstacle, config: ReflexConfig):
 
 def clear(sheets, command, config: ReflexConfig, seen=None) -> jnp.ndarray:
     """The veto in 3-D: the hand of ``command`` is sound on ``sheets = (grip, obstacle)`` ``[H, W]``:
-    fingers and palm off the obstacle sheet (and off squares not ``seen``) and the slot holding the
-    grip sheet. Since grip <= obstacle square by square, that is ``tectum.hand.clear`` on both."""
+    fingers and palm off the obstacle sheet (and off squares not ``seen``), the slot holding the grip
+    sheet (``tectum.hand.sound`` with the slot reading ``grip``). Since grip <= obstacle square by
+    square, that is ``tectum.hand.clear`` on both sheets, with one footprint's gathers, not two."""
     grip, obstacle = sheets
-    return footprint_clear(grip, command, config, seen) & footprint_clear(obstacle, command, config, seen)
+    return sound(obstacle, command, config.hand, seen, slot_retina=grip)
 
 
 class HeightSheets(NamedTuple):

@@ -151,6 +151,31 @@ def test_stacked_blocks_are_grasped_by_the_top_above_the_support():
         assert heights.sound(s, cmd)
 
 
+def test_veto_reads_grip_under_the_slot_and_obstacle_under_the_hand():
+    """``height.clear`` (one footprint: the slot reads the grip sheet, fingers and palm the obstacle
+    sheet) equals ``tectum.hand.clear`` on both sheets, on commands around stacked blocks, at every
+    slice: grip <= obstacle square by square."""
+    from tectum.hand import clear as both
+    s = heights.generate_heights("stacked", 1, seed=45)[0]
+    grip, obstacle = height.height_slices(jnp.asarray(s.height), CFG)
+    rng = np.random.default_rng(0)
+    c = s.bodies[1].polygon.mean(0)
+    cmds = tectum.GraspCommand(*(jnp.asarray(v, jnp.float32) for v in (
+        c[0] + rng.uniform(-6, 6, 96), c[1] + rng.uniform(-6, 6, 96), rng.uniform(-math.pi, math.pi, 96),
+        rng.uniform(1.0, 5.0, 96), np.ones(96), np.ones(96, bool))))
+    own = tectum.reflex_height(s.height)  # a sound grasp at its slice, so both outcomes occur
+    cmds = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, jnp.asarray(b)[None]]), cmds,
+                                  tectum.GraspCommand(own.x, own.y, own.theta, own.width, own.strength, own.valid))
+    seen = []
+    for g, o in zip(grip, obstacle):
+        assert bool(jnp.all(g <= o))
+        one = jax.vmap(lambda cmd: height.clear((g, o), cmd, CFG.reflex))(cmds)
+        two = jax.vmap(lambda cmd: both(g, cmd, CFG.reflex) & both(o, cmd, CFG.reflex))(cmds)
+        np.testing.assert_array_equal(np.asarray(one), np.asarray(two))
+        seen += list(np.asarray(one))
+    assert any(seen) and not all(seen)
+
+
 def test_flat_objects_are_declined():
     sc = heights.generate_heights("flat", 12, seed=42)
     h = tectum.reflex_height(np.stack([s.height for s in sc]))
