@@ -157,7 +157,10 @@ def true_sheets(bodies: Sequence[Body], z: float, grip: float, shape=(50, 50)):
     body reaching above ``z + grip`` (something to hold), and by one reaching above ``z`` (where no
     finger or palm may go)."""
     def covered(level):
-        polys = [b.polygon for b in bodies if b.top > level]
+        # A body holds the bodies that rest on it: what reaches above ``level`` is, in each stack, the
+        # lowest body that does (their polygons overlap, so the others are not rasterised with it).
+        up = [b.top > level for b in bodies]
+        polys = [b.polygon for b, u in zip(bodies, up) if u and not (b.support >= 0 and up[b.support])]
         return np.clip(rasterise(polys, shape), 0.0, 1.0) if polys else np.zeros(shape)
     return covered(z + grip), covered(z)
 

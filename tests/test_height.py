@@ -71,6 +71,17 @@ def test_occupancy_of_a_stacked_block_above_its_support_is_its_silhouette():
         assert occ.min() >= 0 and occ.max() <= 1
 
 
+def test_true_sheets_of_a_stack_are_its_silhouette_then_its_top():
+    """Below the support's top both bodies reach above z: the obstacle is the silhouette (the stacked
+    polygons overlap, and are not summed); above it, the top block alone."""
+    for s in heights.generate_heights("stacked", 3, seed=46):
+        base, top = s.bodies
+        grip, obstacle = heights.true_sheets(s.bodies, 0.5, CFG.grip)
+        np.testing.assert_allclose(obstacle, s.retina, atol=1e-6)
+        grip, obstacle = heights.true_sheets(s.bodies, base.top + 0.1, CFG.grip)
+        np.testing.assert_allclose(obstacle, rasterise([top.polygon]), atol=1e-6)
+
+
 def _standing_prisms(seed):
     """The single graspable families and two-/three-object scenes, every object 4-10 cm tall."""
     rng = np.random.default_rng(seed)
