@@ -33,7 +33,8 @@ FAMILIES = tuple(heights.HEIGHT_FAMILIES)
 METHODS = ("height", "darkness", "exhaustive")
 # steps_descend 80 (0.32 s): from 15 cm down without lag. feet 6: a body rests on 6 of its hull's vertices,
 # not 4; with 4, a block standing in a corner of a hexagonal support that the 4 feet cut off tipped the
-# stack over (1 of 2 stacks of seed 61); with 6, 18 of 18 stacks stood (seeds 61, 70; docs/measurements.md).
+# stack over (1 of 2 stacks of seed 61); with 6, 18 of 18 stacks stood (seeds 61, 70), and the tall family
+# held 31/32 against 28/32 (lobed outlines turned on 4 feet; docs/measurements.md).
 TRIAL_CONFIG = trials.TrialConfig(supports=1, steps_descend=80, feet=6)
 
 
