@@ -61,7 +61,7 @@ from tectum._lanes import command_from_openings, orient_finger_room, orient_sele
 from tectum._numerics import padded, shifted_sum
 from tectum.config import ReflexConfig
 from tectum.detectors import fire, kernel_radius, tap_program
-from tectum.hand import clear as footprint_clear
+from tectum.hand import sound
 from tectum.reflex import over_lanes
 
 __all__ = ["HeightConfig", "HeightCommand", "HeightSheets", "occupancy", "height_slices", "tongue_and_bound",
@@ -195,10 +195,11 @@ def tongue_and_bound(grip, obstacle, config: ReflexConfig):
 
 def clear(sheets, command, config: ReflexConfig, seen=None) -> jnp.ndarray:
     """The veto in 3-D: the hand of ``command`` is sound on ``sheets = (grip, obstacle)`` ``[H, W]``:
-    fingers and palm off the obstacle sheet (and off squares not ``seen``) and the slot holding the
-    grip sheet. Since grip <= obstacle square by square, that is ``tectum.hand.clear`` on both."""
+    fingers and palm off the obstacle sheet (and off squares not ``seen``), the slot holding the grip
+    sheet (``tectum.hand.sound`` with the slot reading ``grip``). Since grip <= obstacle square by
+    square, that is ``tectum.hand.clear`` on both sheets, with one footprint's gathers, not two."""
     grip, obstacle = sheets
-    return footprint_clear(grip, command, config, seen) & footprint_clear(obstacle, command, config, seen)
+    return sound(obstacle, command, config.hand, seen, slot_retina=grip)
 
 
 class HeightSheets(NamedTuple):
@@ -252,9 +253,17 @@ def _command_lanes(height, config):
     return _stages(height, config)[1]
 
 
+# Maps per pass of the lane program on the CPU: as many as the darkness reflex's retinas (``LANE_CHUNK``),
+# a pass of 32 maps holding 96 lanes. Passes of 32 // n_slices maps (as many lanes as the darkness
+# reflex's) ran 1.4x slower at batch 64 (4.3x the darkness reflex's cost against 3.1x, one run, paired
+# calls; docs/measurements.md); our reading: the slices' mixing and the motor stage run on one lane a
+# map, and 10 lanes fill the vector units badly.
+LANES_PER_MAP = 1
+
+
 @jax.jit
 def _reflex_height(height, config):
-    return over_lanes(_command_lanes, (height,), config, lanes_per_sheet=config.n_slices)
+    return over_lanes(_command_lanes, (height,), config, lanes_per_sheet=LANES_PER_MAP)
 
 
 def _check(height) -> jnp.ndarray:

@@ -71,6 +71,17 @@ def test_occupancy_of_a_stacked_block_above_its_support_is_its_silhouette():
         assert occ.min() >= 0 and occ.max() <= 1
 
 
+def test_true_sheets_of_a_stack_are_its_silhouette_then_its_top():
+    """Below the support's top both bodies reach above z: the obstacle is the silhouette (the stacked
+    polygons overlap, and are not summed); above it, the top block alone."""
+    for s in heights.generate_heights("stacked", 3, seed=46):
+        base, top = s.bodies
+        grip, obstacle = heights.true_sheets(s.bodies, 0.5, CFG.grip)
+        np.testing.assert_allclose(obstacle, s.retina, atol=1e-6)
+        grip, obstacle = heights.true_sheets(s.bodies, base.top + 0.1, CFG.grip)
+        np.testing.assert_allclose(obstacle, rasterise([top.polygon]), atol=1e-6)
+
+
 def _standing_prisms(seed):
     """The single graspable families and two-/three-object scenes, every object 4-10 cm tall."""
     rng = np.random.default_rng(seed)
@@ -82,9 +93,11 @@ def _standing_prisms(seed):
     return out
 
 
-@pytest.mark.xfail(strict=False, reason="measured 64/66 (97.0%) on this seed, 65/66 on another, under the "
-                   "issue's 98%: in three-object scenes of different heights a neighbour 2 cm away enters an "
-                   "edge square's 3 x 3 neighbourhood and the two-level reading takes its top (issue 12, open)")
+@pytest.mark.xfail(strict=False, reason="issue 12, open: 258/264 (97.7%) over seeds 21-24, under the issue's 98%. "
+                   "On all 6 misses the height reflex equals the darkness reflex fed the lowest slice's obstacle "
+                   "sheet: the cause is that sheet's error (0.03-2.9 squares of area in all), where no square of a "
+                   "3 x 3 neighbourhood shows the object's top (corners; a thin bar with no square fully covered), "
+                   "on near-ties that 0.03 squares of area flip. docs/measurements.md")
 def test_height_reflex_gives_the_darkness_command_on_standing_prisms():
     pairs = _standing_prisms(seed=21)
     r = np.stack([p[0] for p in pairs]).astype(np.float32)
@@ -147,6 +160,31 @@ def test_stacked_blocks_are_grasped_by_the_top_above_the_support():
         base, top = s.bodies
         assert bool(cmd.valid) and base.top <= float(cmd.z) <= top.top - CFG.grip
         assert heights.sound(s, cmd)
+
+
+def test_veto_reads_grip_under_the_slot_and_obstacle_under_the_hand():
+    """``height.clear`` (one footprint: the slot reads the grip sheet, fingers and palm the obstacle
+    sheet) equals ``tectum.hand.clear`` on both sheets, on commands around stacked blocks, at every
+    slice: grip <= obstacle square by square."""
+    from tectum.hand import clear as both
+    s = heights.generate_heights("stacked", 1, seed=45)[0]
+    grip, obstacle = height.height_slices(jnp.asarray(s.height), CFG)
+    rng = np.random.default_rng(0)
+    c = s.bodies[1].polygon.mean(0)
+    cmds = tectum.GraspCommand(*(jnp.asarray(v, jnp.float32) for v in (
+        c[0] + rng.uniform(-6, 6, 96), c[1] + rng.uniform(-6, 6, 96), rng.uniform(-math.pi, math.pi, 96),
+        rng.uniform(1.0, 5.0, 96), np.ones(96), np.ones(96, bool))))
+    own = tectum.reflex_height(s.height)  # a sound grasp at its slice, so both outcomes occur
+    cmds = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, jnp.asarray(b)[None]]), cmds,
+                                  tectum.GraspCommand(own.x, own.y, own.theta, own.width, own.strength, own.valid))
+    seen = []
+    for g, o in zip(grip, obstacle):
+        assert bool(jnp.all(g <= o))
+        one = jax.vmap(lambda cmd: height.clear((g, o), cmd, CFG.reflex))(cmds)
+        two = jax.vmap(lambda cmd: both(g, cmd, CFG.reflex) & both(o, cmd, CFG.reflex))(cmds)
+        np.testing.assert_array_equal(np.asarray(one), np.asarray(two))
+        seen += list(np.asarray(one))
+    assert any(seen) and not all(seen)
 
 
 def test_flat_objects_are_declined():

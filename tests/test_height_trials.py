@@ -7,7 +7,7 @@ import tectum
 from tectum.sim import heights
 
 trials = pytest.importorskip("tectum.sim.trials")
-CFG = trials.TrialConfig(supports=1, steps_descend=80)
+from bench._heights import TRIAL_CONFIG as CFG  # supports=1, 6 feet a body: stacks stand
 
 
 def _batch(families, n, seed):
