@@ -278,15 +278,23 @@ def adapt(retina, config, xp=jnp):
       xp: ``jax.numpy`` (default) or ``numpy`` (the serial organisation).
     Returns:
       ``[H, W, *lanes]``, table 0, black objects 1; the identity on an exact retina.
+
+    Gradients hold the adaptation's state fixed: the table level ``b``, the neighbour bounds and the
+    blur estimate are constants to ``jax.grad`` (the noise and grey levels are counts, flat anyway), so
+    the derivative is the stage's response to the retina at the scene's adapted gains, as a retina's
+    gains are set by the scene before a stimulus is read. (Differentiating through the 25 x 25 opening
+    too made XLA compile the reflex's batched gradient for over ten minutes on a 2-core CPU; held
+    fixed, about as long as without the stage.)
     """
     if not config.adapt:
         return retina
-    b = background(retina, config.surround, xp)
+    fixed = jax.lax.stop_gradient if xp is jnp else (lambda v: v)
+    b = fixed(background(retina, config.surround, xp))
     y = xp.clip((retina - b) / (1.0 - b), 0.0, 1.0)
-    lo, hi = _neighbours(xp, y)
+    lo, hi = (fixed(v) for v in _neighbours(xp, y))
     ramp = xp.clip((greyness(y, lo, xp) - GREY_LOW) / (GREY_HIGH - GREY_LOW), 0.0, 1.0)
     y = xp.where(y > hi + OUTLIER, hi, xp.where(y < lo - OUTLIER, lo, y))
     tau = config.noise_gain * noise_level(y, xp)
     y = xp.where(tau > 0, 1.0 - soft_threshold(1.0 - soft_threshold(y, tau, xp), tau, xp), y)
-    y = deblur(y, blur_sigma(y, xp), xp)
+    y = deblur(y, fixed(blur_sigma(y, xp)), xp)
     return soft_threshold(y, config.grey_threshold * ramp, xp)

@@ -152,8 +152,8 @@ def test_differentiable():
     x = jnp.asarray(_camera(_clean(1)[:2], seed=6, noise=0.05, blur=0.5, table=0.15))
     g = jax.grad(lambda r: jnp.sum(jnp.moveaxis(A.adapt(jnp.moveaxis(r, 0, -1), CONFIG), -1, 0) ** 2))(x)
     assert np.isfinite(np.asarray(g)).all() and np.abs(np.asarray(g)).sum() > 0
-    gr = jax.grad(lambda r: jnp.sum(tectum.reflex(r).x))(x)
-    assert np.isfinite(np.asarray(gr)).all()
+    # the whole reflex through the stage (on by default): test_reflex.py's gradient test (its compile
+    # takes two minutes on 2 cores; one such test is enough)
 
 
 def test_clean_commands_unchanged():
