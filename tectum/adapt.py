@@ -91,7 +91,7 @@ GRAD_FLOOR = 1e-12  # inside the gradient's square root: differentiable where th
 # the edge spread of the drawn families' blurred retinas over the blur's true spread (corners and
 # curved outlines widen it: 1.25 at a blur of 1 square, docs/measurements.md)
 SPREAD_BIAS = 1.25
-SIGMA_LOW, SIGMA_HIGH = 0.3, 0.4  # blur (squares) below which the optics are taken as exact, and full
+SIGMA_LOW, SIGMA_HIGH = 0.35, 0.45  # blur (squares) below which the optics are taken as exact, and full
 RL_RADIUS, RL_ITERATIONS = 3, 30  # Richardson-Lucy: the point spread's half-width (squares), steps
 RL_FLOOR = 1e-6  # the re-blurred estimate's floor in Richardson-Lucy's ratio
 # median |y - mean_3x3 y| of Gaussian noise of unit deviation: 0.6745 * sqrt(1 - 1/9)
@@ -228,7 +228,7 @@ def edge_spread(y, xp=jnp):
 def blur_sigma(y, xp=jnp):
     """The optics' point spread ``[*lanes]`` (standard deviation, squares) read from the edges: the
     edge spread less an exact retina's (``S0``, in quadrature), over ``SPREAD_BIAS``; 0 below
-    ``SIGMA_LOW``, full from ``SIGMA_HIGH`` (an exact retina reads at most 0.27)."""
+    ``SIGMA_LOW``, full from ``SIGMA_HIGH`` (exact retinas read up to 0.30: a 2-wide bar with half-covered edge squares, tests/test_reflex.py)."""
     s = edge_spread(y, xp)
     sigma = xp.sqrt(xp.maximum(s * s - S0 * S0, 0.0)) / SPREAD_BIAS
     gate = xp.clip((sigma - SIGMA_LOW) / (SIGMA_HIGH - SIGMA_LOW), 0.0, 1.0)
