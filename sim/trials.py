@@ -178,19 +178,26 @@ def _inside(outer, points):
     return bool(np.all(np.abs(ang.sum(1)) > np.pi))
 
 
+def _per_object(values, objects, name, width=None):
+    """``(n, v, polys)`` per trial: ``values[n]`` as float64 ``[m]`` (or ``[m, width]``), one row per
+    object of ``objects[n]``; ``ValueError`` naming ``name`` where a count does not match."""
+    if len(values) != len(objects):
+        raise ValueError(f"{len(values)} entries of {name} for {len(objects)} trials")
+    for n, (v, polys) in enumerate(zip(values, objects)):
+        v = np.asarray(v, np.float64).reshape((-1,) if width is None else (-1, width))
+        if len(v) != len(polys):
+            raise ValueError(f"trial {n}: {len(v)} {name} for {len(polys)} objects")
+        yield n, v, polys
+
+
 def _check_levels(levels, objects, cfg):
     """Validated ``(base, top)`` cm per object per trial (default ``(0, cfg.height)``); a body with
     ``base > 0`` must rest on the object before it (its top at that base, its polygon inside that
     one) within the config's ``supports``."""
     if levels is None:
         return None
-    if len(levels) != len(objects):
-        raise ValueError(f"{len(levels)} entries of levels for {len(objects)} trials")
     out = []
-    for n, (lv, polys) in enumerate(zip(levels, objects)):
-        lv = np.asarray(lv, np.float64).reshape(-1, 2)
-        if len(lv) != len(polys):
-            raise ValueError(f"trial {n}: {len(lv)} levels for {len(polys)} objects")
+    for n, lv, polys in _per_object(levels, objects, "levels", 2):
         if not np.all(np.isfinite(lv)) or np.any(lv[:, 0] < 0) or np.any(lv[:, 1] <= lv[:, 0]):
             raise ValueError(f"trial {n}: levels are (base, top) with 0 <= base < top, got {lv.tolist()}")
         for i in np.flatnonzero(lv[:, 0] > 0):
@@ -205,13 +212,8 @@ def _check_masses(masses, objects):
     """Validated kg per object per trial (None: every prism of ``config.density``)."""
     if masses is None:
         return None
-    if len(masses) != len(objects):
-        raise ValueError(f"{len(masses)} entries of masses for {len(objects)} trials")
     out = []
-    for n, (ms, polys) in enumerate(zip(masses, objects)):
-        ms = np.asarray(ms, np.float64).reshape(-1)
-        if len(ms) != len(polys):
-            raise ValueError(f"trial {n}: {len(ms)} masses for {len(polys)} objects")
+    for n, ms, _ in _per_object(masses, objects, "masses"):
         if not np.all(np.isfinite(ms)) or np.any(ms <= 0):
             raise ValueError(f"trial {n}: masses are positive kg, got {ms.tolist()}")
         out.append(ms)
