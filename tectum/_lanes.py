@@ -27,7 +27,7 @@ from tectum._numerics import EPS, box_sum, padded, safe_div, shifted_sum
 from tectum.concurrence import both, stencil_taps
 from tectum.config import ReflexConfig
 from tectum.detectors import field_sums, fire
-from tectum.fit import choose
+from tectum.fit import choose, regional
 from tectum.motor import GraspCommand
 from tectum.select import awkwardness, winner_take_all
 
@@ -128,7 +128,7 @@ def command_from_openings(retina, c, o_left, o_right, membership, strength, conf
         x = m_gx - half_l * jnp.cos(theta)
         y = m_gy - half_l * jnp.sin(theta)
         width = jnp.minimum(jnp.clip(m_held, 0.0, None) + 2 * config.clearance, config.max_opening)
-        return GraspCommand(x, y, theta, width, strength, total > EPS)
+        return GraspCommand(x, y, theta, width, jnp.broadcast_to(strength, total.shape), total > EPS)
 
     # The weighted means, summed over orientations first: each is then one reduction over the sheet
     # of one fused map (a cell's slot centre is (qx - shift sin_k, qy + shift cos_k)).
@@ -164,4 +164,10 @@ def command_from_openings(retina, c, o_left, o_right, membership, strength, conf
     sh_b, held_b = read(shift), read(held)
     cos_b, sin_b = jnp.asarray(cos)[kb], jnp.asarray(sin)[kb]
     best = finish(top, cos_b, sin_b, (jb + 0.5) - sin_b * sh_b, (ib + 0.5) + cos_b * sh_b, held_b)
-    return choose(averaged, best, retina, config, seen, test)
+
+    def others():  # each orientation's winning region's command, [K, *lanes] (only where needed)
+        slot_x = jnp.stack([qx - sin[kk] * sh for kk, sh in enumerate(shift)])
+        slot_y = jnp.stack([qy + cos[kk] * sh for kk, sh in enumerate(shift)])
+        return finish(*regional(jnp.stack(c), slot_x, slot_y, jnp.stack(held), config))
+
+    return choose(averaged, best, others, retina, config, seen, test)

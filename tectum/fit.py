@@ -64,19 +64,24 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from tectum._numerics import safe_div
 from tectum.hand import UNSEEN_TOL, clear, clear_each
+from tectum.select import awkwardness, pool
 
 
-__all__ = ["edge_ramps", "sub_square", "fit", "turned", "candidates", "choose", "poses", "frame", "pose_grid", "STAND_OFFS",
+__all__ = ["edge_ramps", "sub_square", "fit", "turned", "regional", "candidates", "choose", "poses", "frame", "pose_grid", "STAND_OFFS",
            "SIDE_SHIFTS", "OPENINGS_FRACTION", "SAMPLES", "GRAD_EPS"]
 
 SAMPLES = 8  # frame-image samples per unit length (the edge model is resolved to 1/8 square)
 STAND_OFFS = tuple(0.25 * k for k in range(-4, 11))  # palm moved along the approach: -1 .. +2.5
-SIDE_SHIFTS = (-0.5, -0.25, 0.0, 0.25, 0.5)  # slot moved along the left normal
+SIDE_SHIFTS = tuple(0.25 * k for k in range(-6, 7))  # slot moved along the left normal: -1.5 .. +1.5
 OPENINGS_FRACTION = (0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 0.95, 1.0)  # of the maximum opening
-# CONVENTIONS.md's reading of a sound grasp, as fractions of each part's area.
-FINGER_FRAC = 0.06  # a finger covers at most this much of its area with object
-PALM_FRAC = 0.06  # the palm likewise
+# CONVENTIONS.md's reading of a sound grasp, as fractions of each part's area; the fingers and the palm
+# with a margin under its 6%: the sub-square picture's edges err by a few hundredths of a square, and at
+# 6% four of 66 rgb_train commands put a finger 0.31-0.33 squares on the true shape (0.30 allowed) and
+# four of 14 ungraspable objects were issued (docs/measurements.md).
+FINGER_FRAC = 0.05  # a finger covers at most this much of its area with object
+PALM_FRAC = 0.05  # the palm likewise
 SLOT_FRAC = 0.20  # the slot holds object on at least this much of its area
 INNER_FRAC = 0.04  # the slot's inner half on at least this much of its area
 MARGIN = 0.25  # strip inside each finger's face and the palm whose darkness costs MARGIN_COST
@@ -85,7 +90,9 @@ BRUSH_COST = 20.0  # per square of darkness under a finger or the palm (a sound 
 OPEN_GAIN = 0.25  # per unit of opening: open as far as the neighbourhood allows
 MOVE_COST = 0.25  # per unit moved from the command
 GRAD_EPS = 1e-6
-TURNS = (0.0,)  # the hand turned from the candidate's angle, radians, in the order tried
+# The averaged command turned about its slot centre, radians, in the order tried: the averaged angle of
+# cells 45 degrees apart lies up to ~25 degrees off a tight part's axis (docs/measurements.md).
+TURNS = tuple(math.radians(d) for d in (0, -8, 8, -16, 16, -24, 24))
 
 
 def _on_grid(v: float) -> float:
@@ -160,6 +167,16 @@ def _frame_image(picture, x, y, theta, s, t):
     return jnp.where(ok, val, 0.0), jnp.where(ok, 0.0, 1.0)
 
 
+def _prefix_sums(v, xp):
+    """``cumsum(cumsum(v, 0), 1)`` of ``v [Ns, Nt, C]``; under JAX as two products with triangular
+    ones (XLA's CPU cumsum is a quadratic reduce-window: 26 ms against 6 ms for 32 frame images)."""
+    if xp is np:
+        return np.cumsum(np.cumsum(v, 0), 1)
+    down = jnp.tril(jnp.ones((v.shape[0], v.shape[0]), v.dtype))
+    across = jnp.triu(jnp.ones((v.shape[1], v.shape[1]), v.dtype))
+    return jnp.einsum("skc,kt->stc", jnp.tensordot(down, v, 1), across)
+
+
 def poses(dark, unseen, hand, xp=jnp):
     """Score of every pose of the static grid, ``[n_w, n_s, n_t]`` (``pose_grid``'s openings, stand-offs,
     side shifts), ``-inf`` where the pose is not sound (module docstring), from the frame images
@@ -175,7 +192,7 @@ def poses(dark, unseen, hand, xp=jnp):
     ds, dt, ws = pose_grid(w_max)
     _, _, row, col = frame(float(w_max), float(l), float(fw))
     area = (1.0 / SAMPLES) ** 2
-    sat = xp.pad(xp.cumsum(xp.cumsum(xp.stack([dark, unseen], -1), 0), 1), ((1, 0), (1, 0), (0, 0))) * area
+    sat = xp.pad(_prefix_sums(xp.stack([dark, unseen], -1), xp), ((1, 0), (1, 0), (0, 0))) * area
     step = SAMPLES // 4  # STAND_OFFS and SIDE_SHIFTS are 1/4 apart
     n_s, n_t = len(ds), len(dt)
 
@@ -233,13 +250,18 @@ def fit(picture: jax.Array, command, config):
     return x, y, jnp.asarray(ws, jnp.float32)[wi], jnp.isfinite(scores.reshape(-1)[best])
 
 
-def turned(command, turn: float, xp=jnp):
-    """``command`` with its angle turned by ``turn`` radians (a Python float), wrapped to [-pi, pi]
-    (unchanged for ``turn == 0``); ``xp``: ``jax.numpy`` or ``numpy``."""
+def turned(command, turn: float, finger_length: float, xp=jnp):
+    """``command`` with its angle turned by ``turn`` radians (a Python float) about its slot centre
+    (``finger_length / 2`` ahead of the palm: the hand turns about the part it holds, not about its
+    palm), the angle wrapped to [-pi, pi] (unchanged for ``turn == 0``); ``xp``: ``jax.numpy`` or
+    ``numpy``."""
     if turn == 0:
         return command
+    half = finger_length / 2
     theta = command.theta + turn
-    return command._replace(theta=theta - 2 * np.pi * xp.round(theta / (2 * np.pi)))
+    theta = theta - 2 * np.pi * xp.round(theta / (2 * np.pi))
+    cx, cy = command.x + half * xp.cos(command.theta), command.y + half * xp.sin(command.theta)
+    return command._replace(x=cx - half * xp.cos(theta), y=cy - half * xp.sin(theta), theta=theta)
 
 
 def sub_square(retina: jax.Array, seen=None) -> jax.Array:
@@ -256,24 +278,66 @@ def _fit_lanes(pictures, command, config):
     return jax.vmap(fit, in_axes=(0, 0, None))(pictures, command, config)
 
 
-def candidates(averaged, best, xp=jnp):
-    """The commands the fit tries, in order: the averaged command at its angle and turned by each of
-    ``TURNS[1:]``, then the region's most excited cell's likewise."""
-    return [turned(c, turn, xp) for c in (averaged, best) for turn in TURNS]
+def regional(c, slot_x, slot_y, held, config):
+    """Each orientation's winning region: the firing-weighted moments of the region that wins the
+    winner-take-all among the regions centred on cells of orientation ``k`` (``tectum.select``'s
+    pooled, biased firing; the first maximum in (row, column) order), one per orientation, strongest
+    region first. The motor stage's averages (``tectum.motor``) over a hard region instead of the
+    chosen one: when negative information vetoes the chosen region's hand, the next region answers
+    (the paper's selection, with the vetoed regions inhibited).
+
+    Args:
+      c: ``[K, H, W, *lanes]`` class c firing; slot_x, slot_y: each cell's slot centre, held: the
+        object's width it reads (``tectum.motor``), all ``[K, H, W, *lanes]`` (at most one lane axis).
+    Returns:
+      ``(total, cos, sin, x, y, held)``: each ``[K, *lanes]``, the regions' summed firing and the
+      weighted means of the cells' unit vectors, slot centres and widths, strongest region first.
+    """
+    if c.ndim == 4:
+        return jax.vmap(lambda *m: regional(*m, config), in_axes=-1, out_axes=-1)(c, slot_x, slot_y, held)
+    k, h, w = c.shape
+    regions = pool(c * awkwardness((h, w), config), config).reshape(k, h * w)
+    top, at = jnp.max(regions, 1), jnp.argmax(regions, 1)  # [K]
+    half, ho = config.region_size // 2, config.region_orients // 2
+    near = np.arange(k) if config.region_orients == k else np.arange(-ho, ho + 1)
+    ks = (np.arange(k)[:, None] + near[None, :]) % k  # [K_region, orientations of its region]
+    box = jnp.arange(2 * half + 1)
+    ii = (at // w)[:, None, None, None] + box[None, None, :, None]  # padded rows of each region's box
+    jj = (at % w)[:, None, None, None] + box[None, None, None, :]
+    read = lambda m: jnp.pad(m, ((0, 0), (half, half), (half, half)))[ks[:, :, None, None], ii, jj]
+    weight = read(c)  # [K_region, orientations, box, box]; zero beyond the retina
+    th = 2 * np.pi * ks / k
+    cos, sin = (jnp.asarray(v, jnp.float32)[:, :, None, None] for v in (np.cos(th), np.sin(th)))
+    total = jnp.sum(weight, (1, 2, 3))
+    mean = lambda v: safe_div(jnp.sum(weight * v, (1, 2, 3)), total)
+    order = jnp.argsort(-top, stable=True)
+    return tuple(v[order] for v in (total, mean(cos), mean(sin), mean(read(slot_x)), mean(read(slot_y)), mean(read(held))))
 
 
-def choose(averaged, best, retina, config, seen=None, test=None):
-    """The first of ``candidates(averaged, best)`` that has a sound pose, fitted, else not valid.
-    ``averaged``, ``best``: ``GraspCommand`` with leaves ``[*lanes]``; ``retina``, ``seen``:
-    ``[H, W, *lanes]`` (at most one lane axis).
+def candidates(averaged, others, finger_length: float, xp=jnp):
+    """The commands the fit tries, in order: the averaged command, it turned by each of ``TURNS[1:]``
+    about its slot centre, then each of ``others()`` (each orientation's winning region's command,
+    strongest first: ``regional``), which is called only when the turned commands have been tried."""
+    yield averaged
+    for turn in TURNS[1:]:
+        yield turned(averaged, turn, finger_length, xp)
+    yield from others()
+
+
+def choose(averaged, best, others, retina, config, seen=None, test=None):
+    """The first of ``candidates(averaged, others)`` that has a sound pose, fitted, else not valid.
+    ``averaged``, ``best``: ``GraspCommand`` with leaves ``[*lanes]``; ``others``: a callable giving
+    each orientation's winning region's command, leaves ``[n_orient, *lanes]``, strongest first
+    (``regional``); ``retina``, ``seen``: ``[H, W, *lanes]`` (at most one lane axis).
 
     Each candidate after the first is fitted only where some lane still lacks a sound pose (a
     ``lax.cond`` on the whole pass of lanes: on the drawn families the averaged command almost always
-    fits, and the pass skips the rest; under ``vmap`` both branches run, with the same result).
+    fits, and the pass skips the rest; under ``vmap`` both branches run, with the same result); the
+    regional commands are computed likewise only where a lane still needs them.
 
     With ``config.fit`` off, or with a ``test`` of its own (the height reflex's), the bare command meets
     the footprint veto instead: the averaged command if ``test`` (default ``tectum.hand.clear``) passes
-    there, else the strongest cell's, else not valid."""
+    there, else the strongest cell's (``best``), else not valid."""
     if test is not None or not config.fit:
         cands = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), averaged, best)
         ok = clear_each(retina, cands, config, seen, test or clear)
@@ -285,11 +349,21 @@ def choose(averaged, best, retina, config, seen=None, test=None):
     if seen is None:
         seen = jnp.ones(retina.shape, bool)
     pictures = sub_square(retina, seen) if retina.ndim == 2 else jax.vmap(sub_square, in_axes=(2, 2))(retina, seen)
-    first, *rest = candidates(averaged, best)
+    done = []  # the lanes with a sound pose so far, as the regional candidates are reached
+
+    def regional_list():
+        shape = jax.eval_shape(others)
+        none = lambda: jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shape)
+        cmds = jax.lax.cond(jnp.any(~done[-1] & averaged.valid), others, none)
+        return [jax.tree_util.tree_map(lambda v: v[r], cmds) for r in range(shape.x.shape[0])]
+
+    tried = candidates(averaged, regional_list, config.finger_length)
+    first = next(tried)
     x, y, width, ok = _fit_lanes(pictures, first, config)
     ok = ok & first.valid
     out = first._replace(x=x, y=y, width=width)
-    for cand in rest:
+    done.append(ok)
+    for cand in tried:
         need = ~ok & cand.valid
         x, y, width, ok_c = jax.lax.cond(
             jnp.any(need), lambda c=cand: _fit_lanes(pictures, c, config),
@@ -297,4 +371,5 @@ def choose(averaged, best, retina, config, seen=None, test=None):
         take = need & ok_c
         out = jax.tree_util.tree_map(lambda a, b: jnp.where(take, b, a), out, cand._replace(x=x, y=y, width=width))
         ok = ok | take
+        done.append(ok)
     return out._replace(valid=ok)

@@ -12,7 +12,7 @@ import jax.numpy as jnp
 
 from tectum._numerics import EPS, openings, safe_div
 from tectum.config import ReflexConfig
-from tectum.fit import choose
+from tectum.fit import choose, regional
 
 __all__ = ["GraspCommand", "motor_command"]
 
@@ -64,8 +64,10 @@ def motor_command(retina: jax.Array, c: jax.Array, d: jax.Array, e: jax.Array, m
         small winner-take-all over stand-offs of the palm (a fingertip grasp of a short part, the
         paper's "picking up an object with the fingertips when it is shaped so that a full hand grip
         is impossible"), sideways shifts and openings, judged at sub-square precision. If no pose
-        near the average is sound, the region's most excited cell answers alone, fitted alike; if
-        its hand has no sound pose either, the command is not ``valid``. This is also the paper's
+        near the average is sound, the averaged command turned by a few degrees about its slot centre,
+        then each orientation's winning region (``tectum.fit.regional``: the next regions of the
+        selection, strongest first) answer in turn, fitted alike; if no hand has a sound pose, the
+        command is not ``valid``. This is also the paper's
         remedy for small objects "picked up from any orientation" and for "motor responses which
         would bump into other objects". What the retina did not see is unknown, not empty
         (CONVENTIONS.md): a hand part outside the retina or on a square not ``seen`` counts as dark.
@@ -89,14 +91,17 @@ def motor_command(retina: jax.Array, c: jax.Array, d: jax.Array, e: jax.Array, m
     slot_y = (jnp.arange(h) + 0.5)[None, :, None] + cos * shift
     held = 2 * (o_left + o_right) - config.max_opening
 
+    def finish(total, m_cos, m_sin, m_x, m_y, m_held):
+        theta = jnp.arctan2(m_sin, m_cos)
+        x = m_x - config.finger_length / 2 * jnp.cos(theta)
+        y = m_y - config.finger_length / 2 * jnp.sin(theta)
+        width = jnp.minimum(jnp.clip(m_held, 0.0, None) + 2 * config.clearance, config.max_opening)
+        return GraspCommand(x, y, theta, width, jnp.broadcast_to(strength, total.shape), total > EPS)
+
     def command(weight):
         total = jnp.sum(weight)
         mean = lambda v: safe_div(jnp.sum(weight * v), total)
-        theta = jnp.arctan2(mean(sin), mean(cos))
-        x = mean(slot_x) - config.finger_length / 2 * jnp.cos(theta)
-        y = mean(slot_y) - config.finger_length / 2 * jnp.sin(theta)
-        width = jnp.minimum(jnp.clip(mean(held), 0.0, None) + 2 * config.clearance, config.max_opening)
-        return GraspCommand(x, y, theta, width, strength, total > EPS)
+        return finish(total, mean(cos), mean(sin), mean(slot_x), mean(slot_y), mean(held))
 
     region = c * membership
     averaged = command(region)
@@ -104,4 +109,6 @@ def motor_command(retina: jax.Array, c: jax.Array, d: jax.Array, e: jax.Array, m
         return averaged
     first = jnp.argmax(region.reshape(-1))  # the region's most excited cell, first in (k, i, j) order
     best = command(jnp.where(jnp.arange(region.size) == first, region.reshape(-1), 0.0).reshape(region.shape))
-    return choose(averaged, best, retina, config, seen)
+    full = lambda v: jnp.broadcast_to(v, c.shape)
+    others = lambda: finish(*regional(c, full(slot_x), full(slot_y), held, config))
+    return choose(averaged, best, others, retina, config, seen)

@@ -263,9 +263,29 @@ def _command(c, held, gx, gy, weight, strength, config):
     return GraspCommand(x, y, theta, width, strength, total > 0)
 
 
-def _motor(retina, c, d, e, membership, strength, config, shape, seen=None):
+def _regional(c, held, gx, gy, regions, strength, config):
+    """Each orientation's winning region's command, strongest first (``tectum.fit.regional``): per
+    orientation the region of largest pooled firing (the first in (row, column) order), its c cells'
+    firing-weighted command."""
+    n, half, ho = config.n_orient, config.region_size // 2, config.region_orients // 2
+    found = []
+    for k in range(n):
+        mine = regions[regions["k"] == k]  # sorted in (i, j) order
+        if len(mine) == 0:
+            continue
+        r = mine[int(np.argmax(mine["excitation"]))]
+        turn = np.abs((c["k"] - k + n // 2) % n - n // 2)
+        member = ((turn <= ho) | (config.region_orients == n)) & (np.abs(c["i"] - r["i"]) <= half) \
+            & (np.abs(c["j"] - r["j"]) <= half)
+        found.append((-float(r["excitation"]), k, _command(c, held, gx, gy, np.where(member, c["excitation"], 0.0),
+                                                           strength, config)))
+    return [cmd for _, _, cmd in sorted(found, key=lambda v: v[:2])]
+
+
+def _motor(retina, c, d, e, membership, strength, config, shape, seen=None, regions=None):
     """The averaged command over the chosen region, vetoed by its footprint, with the fallback to the
-    region's most excited cell (``tectum.motor.motor_command``)."""
+    region's most excited cell (``tectum.motor.motor_command``); with the fit, the fallbacks of
+    ``tectum.fit.candidates`` (``regions``: the selection's region list)."""
     if len(c) == 0:
         return GraspCommand(0.0, 0.0, 0.0, 0.0, strength, False)
     h, w = shape
@@ -297,7 +317,8 @@ def _motor(retina, c, d, e, membership, strength, config, shape, seen=None):
         out = averaged if ok_avg or not ok_best else fallback
         return out._replace(valid=bool(ok_avg or ok_best))
     ramps = edge_ramps(retina)
-    for cand in _fit.candidates(averaged, fallback, np):  # the first with a sound pose, as tectum.fit.choose
+    others = lambda: _regional(c, held, gx, gy, regions, strength, config)
+    for cand in _fit.candidates(averaged, others, config.finger_length, np):  # the first with a sound pose, as tectum.fit.choose
         if cand.valid:
             x, y, width, ok = fit(retina, ramps, cand, config, seen)
             if ok:
@@ -453,7 +474,7 @@ def sheets(retina: np.ndarray, config: ReflexConfig = ReflexConfig(), seen=None)
     regions, zero_regions, zero_winner, membership, strength = _select(c, config, shape)
     if seen is not None:  # as tectum.reflex takes it: bool [H, W], the squares the retina saw
         seen = np.broadcast_to(np.asarray(seen, bool), shape)
-    cmd = _motor(retina, c, d, e, membership, strength, config, shape, seen)
+    cmd = _motor(retina, c, d, e, membership, strength, config, shape, seen, regions)
     cmd = cmd._replace(valid=bool(cmd.valid and strength > float(config.min_strength)))
     return SerialSheets(retina, a, b, d, e, c, regions, zero_regions, zero_winner, membership, cmd)
 
