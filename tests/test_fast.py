@@ -138,3 +138,35 @@ def test_reflex_on_large_retinas_one_by_one_equals_per_sheet_sheets():
         np.testing.assert_allclose(getattr(fast, f), getattr(ref, f), atol=POS_TOL)
     dt = np.angle(np.exp(1j * (np.asarray(fast.theta, np.float64) - np.asarray(ref.theta, np.float64))))
     assert np.abs(dt).max() < ANGLE_TOL
+
+
+@settings(max_examples=3, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.integers(1, 2))
+def test_written_out_gradients_are_the_transposes(seed, lanes):
+    """``shifted_sum`` and ``box_sum`` carry their own gradients (their transposes as slices, for the
+    compile time): each equals JAX's autodiff of the plain slice form, and meets the adjoint identity
+    ``<f(x), g> = <x, f^T g>`` in float64 numpy, on the detectors' own taps and a random sparse stencil."""
+    from tectum import _numerics
+    from tectum.detectors import kernel_radius, tap_program
+
+    rng = np.random.default_rng(seed)
+    h, w = 13, 11
+    taps = tap_program(CFG)[0]
+    r = kernel_radius(CFG)
+    stencils = [(taps[int(rng.integers(len(taps)))], r),
+                (tuple((int(rng.integers(0, 5)), int(rng.integers(0, 5)), float(rng.normal())) for _ in range(7)), 2)]
+    for tp, rad in stencils:
+        xp = jnp.asarray(rng.normal(size=(h + 2 * rad, w + 2 * rad, lanes)), jnp.float32)
+        g = jnp.asarray(rng.normal(size=(h, w, lanes)), jnp.float32)
+        out, vjp = jax.vjp(lambda x: _numerics.shifted_sum(x, tp, (h, w)), xp)
+        plain = jax.vjp(lambda x: _numerics._shifted_sum(x, tp, (h, w)), xp)[1](g)[0]
+        np.testing.assert_allclose(vjp(g)[0], plain, rtol=1e-5, atol=1e-5)
+        lhs = np.sum(np.asarray(out, np.float64) * np.asarray(g, np.float64))
+        rhs = np.sum(np.asarray(xp, np.float64) * np.asarray(vjp(g)[0], np.float64))
+        assert lhs == pytest.approx(rhs, rel=1e-4, abs=1e-3)
+    x = jnp.asarray(rng.normal(size=(h, w, lanes)), jnp.float32)
+    g = jnp.asarray(rng.normal(size=(h, w, lanes)), jnp.float32)
+    for size in (1, 3, 5):
+        mine = jax.vjp(lambda v: _numerics.box_sum(v, size), x)[1](g)[0]
+        plain = jax.vjp(lambda v: _numerics._box_sum(v, size), x)[1](g)[0]
+        np.testing.assert_allclose(mine, plain, rtol=1e-5, atol=1e-5)
