@@ -75,19 +75,24 @@ def _tight_bars():
 
 def test_tight_fits_are_grasped_at_sub_square_precision():
     """Issue 8's tight fits: the footprint veto's square-level reading declines all four bars (a finger
-    on a partly covered boundary square is charged its whole darkness); the fit grasps at least three
-    soundly on the true polygons. (The fourth, at 63 degrees, gets an averaged angle 18 degrees off its
-    axis: the fit's picture puts a finger at 0.36 of a square on the true shape, over the 0.3 allowed.)"""
+    on a partly covered boundary square is charged its whole darkness); the fit grasps all four soundly
+    on the true polygons, opened wide (the bar at 63 degrees, whose averaged angle is 18 degrees off
+    its axis, since the side shifts reach 1.5 squares), and the serial organisation agrees. (The
+    fallbacks on real objects: test_objects.)"""
     import tectum
     from conftest import sound_on_polygons
+    from test_serial import agree
 
     sc = _tight_bars()
     rs = np.stack([s.retina for s in sc]).astype(np.float32)
     veto = tectum.reflex(rs, tectum.ReflexConfig(fit=False))
     assert not np.any(np.asarray(veto.valid))
-    fitted = tectum.reflex(rs, tectum.ReflexConfig(fit=True))
-    assert sound_on_polygons(sc, fitted).sum() >= 3
-    assert np.all(np.asarray(fitted.width)[sound_on_polygons(sc, fitted)] > 4.4)  # opened wide
+    cfg = tectum.ReflexConfig(fit=True)
+    fitted = tectum.reflex(rs, cfg)
+    assert sound_on_polygons(sc, fitted).all()
+    assert np.all(np.asarray(fitted.width) > 4.4)  # opened wide
+    ok = [agree(tectum.GraspCommand(*(np.asarray(v)[k] for v in fitted)), serial.reflex(rs[k], cfg)) for k in range(len(rs))]
+    assert all(ok), ok
 
 
 def test_footprint_veto_serial_equals_parallel():

@@ -176,6 +176,24 @@ def test_exhaustive_on_shape_counts_match_a_direct_count():
 
 # --- trials ---------------------------------------------------------------------------------------------------
 
+def test_fallback_candidates_serial_equals_parallel(rgb_names):
+    """The fit's fallbacks (``tectum.fit.candidates``: the averaged command turned, then each
+    orientation's winning region) on real objects: the first three rgb_train objects of the seeded
+    order (two of which, at seed 0, have no sound pose at the averaged command and are answered by a
+    fallback); the serial organisation reaches the same command."""
+    import tectum
+    from tectum import serial
+    from test_serial import agree
+
+    order = np.random.default_rng(0).permutation(len(rgb_names))[:3]
+    objs = [so.load_object("rgb_train", rgb_names[i], 0) for i in order]
+    rs = np.stack([o.retina for o in objs]).astype(np.float32)
+    par = tectum.reflex(rs)
+    ok = [agree(tectum.GraspCommand(*(np.asarray(v)[k] for v in par)), serial.reflex(rs[k])) for k in range(len(rs))]
+    assert all(ok), ok
+    assert np.asarray(par.valid).sum() >= 2
+
+
 def test_a_real_object_through_one_native_trial(rgb_names):
     pytest.importorskip("mujoco")
     from tectum.sim import world
