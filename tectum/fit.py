@@ -13,14 +13,15 @@ of the command:
   stand-off   the palm moved along the approach by ``ds`` in ``STAND_OFFS``: forward when the
               average stands it back off a short part, backward when the fingertips would land on the
               body beyond a knob (a fingertip grasp: the palm stands off the object);
-  centring    the slot moved sideways by ``dt`` in ``SIDE_SHIFTS``;
+  centring    the slot moved sideways by ``dt`` in ``SIDE_SHIFTS`` (up to 1.5 squares);
   opening     the gap ``w`` in ``OPENINGS`` (up to the maximum opening).
 
 Each pose is sound when its fingers and palm lie on (nearly) empty retina and its slot holds object
 reaching into its inner half, by CONVENTIONS.md's reading as fractions of each part's area (fingers
-and palm at most 6% covered, slot at least 20%, inner half at least 4%): the fit is judged as the
-project judges a grasp on the true shape, so a wide opening on a small object is not sound. Among the sound poses the winner has the
-largest
+and palm at most 6% covered, slot at least 20%, inner half at least 4%; the fit holds fingers and palm
+to 5%, a margin for the picture's edge error): the fit is judged as the project judges a grasp on
+the true shape, so a wide opening on a small object is not sound. Among the sound poses the winner
+has the largest
 
   score = inner + slot - MARGIN_COST (darkness within ``MARGIN`` inside the fingers and the palm)
           - BRUSH_COST (darkness under the fingers and the palm) + OPEN_GAIN w - MOVE_COST (|ds| + |dt|),
@@ -43,9 +44,11 @@ or on squares it did not see (``seen``), is unknown, not empty (CONVENTIONS.md):
 the seen mask as a fourth channel, the fingers and the palm together may reach at most
 ``tectum.hand.UNSEEN_TOL`` onto unknown ground, and the slot finds no object there.
 
-Candidates (``candidates``, ``choose``): the averaged command first; where it has no sound pose, the
-region's most excited cell's command (and, with ``TURNS``, each turned by a few degrees). The later
-candidates are fitted only where a lane of the pass still needs them. Measurements: docs/measurements.md.
+Candidates (``candidates``, ``choose``): the averaged command first; where it has no sound pose, it
+turned by each of ``TURNS[1:]`` about its slot centre, then each orientation's winning region's command
+(``regional``: when negative information vetoes the chosen region, the next regions of the selection
+answer, strongest first). The later candidates are fitted only where a lane of the pass still needs
+them. Measurements: docs/measurements.md, bench/results/real_failure_modes.md.
 
 Offset of a half-plane edge: for a unit square and unit normal ``n``, ``a = max(|n_x|, |n_y|)``,
 ``b = min``, the area beyond ``n . u > tau`` (``u`` from the square's centre) is
