@@ -3,7 +3,8 @@ baselines, with the exhaustive search on the true shape as yardstick, and per-ob
 
   python -m bench.real --split urdf_train --n 100 --json bench/results/real_urdf_train.json
   python -m bench.real --split rgb_train --n 80 --time-box 1200
-  python -m bench.real --split rgb_train --n 80 --methods reflex --fit --reuse bench/results/real_rgb_train.json
+  python -m bench.real --split rgb_train --n 80 --methods reflex --reuse bench/results/real_rgb_train.json
+  (the reflex as the package defaults it, with the fit; ``--no-fit``: the footprint veto)
   python -m bench.real --agreement bench/results/real_rgb_train.json --json bench/results/real_agreement_rgb_train.json
   python -m bench.real --calibration bench/results/real_*_train*.json --json bench/results/real_calibration.json
 
@@ -499,7 +500,8 @@ def main(argv=None):
     p.add_argument("--modes", nargs="+", metavar="JSON", default=None,
                    help="print the failure modes (markdown) of finished runs' JSON and exit")
     p.add_argument("--figure", default=None, metavar="PNG", help="with --modes: draw the first JSON's objects here")
-    p.add_argument("--fit", action="store_true", help="the reflex with ReflexConfig(fit=True) (tectum.fit)")
+    p.add_argument("--fit", action=argparse.BooleanOptionalAction, default=ReflexConfig().fit,
+                   help="the reflex with the fit (tectum.fit, the package default) or, with --no-fit, the footprint veto")
     p.add_argument("--reuse", metavar="JSON", default=None,
                    help="take the exhaustive search of a former run of the same split, seed and cell")
     p.add_argument("--mjx", action="store_true", help="also run every attempted trial in MJX (held_mjx)")
@@ -542,7 +544,7 @@ def main(argv=None):
     order = np.random.default_rng(a.seed).permutation(len(names))[:a.n]
     result = {"program": "bench.real", "machine": _common.machine(), "split": a.split, "seed": a.seed,
               "cell_cm": a.cell, "engine": a.engine, "methods": a.methods, "n_requested": a.n,
-              "reflex_config": "fit" if a.fit else "default", "mjx": a.mjx,
+              "reflex_config": "fit" if a.fit else "veto (fit=False)", "mjx": a.mjx,
               "definitions": {
                   "graspable": "exhaustive_on_shape finds a pose sound on the true shape (CONVENTIONS.md: fingers and "
                                "palm <= 6% covered, slot >= 20%, inner half >= 4%, hand on the retina)",
