@@ -6,6 +6,8 @@ helper. Every function takes maps with trailing lane axes ``[H, W, *lanes]`` (in
 """
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -33,19 +35,48 @@ def openings(config) -> np.ndarray:
 def padded(x: jax.Array, r: int) -> jax.Array:
     """``x [H, W, *lanes]`` zero-padded by ``r`` on both sheet axes, materialised (a pad fused into the
     slices that read it is many times slower on the CPU)."""
-    pad = [(r, r), (r, r)] + [(0, 0)] * (x.ndim - 2)
+    return padded_by(x, r, r)
+
+
+def padded_by(x: jax.Array, rh: int, rw: int) -> jax.Array:
+    """``padded`` by ``rh`` rows and ``rw`` columns on each side."""
+    pad = [(rh, rh), (rw, rw)] + [(0, 0)] * (x.ndim - 2)
     return jax.lax.optimization_barrier(jnp.pad(x, pad))
 
 
+@functools.partial(jax.custom_vjp, nondiff_argnums=(1, 2))
 def shifted_sum(xp: jax.Array, taps, shape) -> jax.Array:
     """``sum_t w_t xp[di_t : di_t + H, dj_t : dj_t + W]`` over ``taps = ((di, dj, w), ...)``: a sparse
-    cross-correlation of a padded sheet ``xp [H + 2r, W + 2r, *lanes]``, returns ``[H, W, *lanes]``."""
+    cross-correlation of a padded sheet ``xp [H + 2r, W + 2r, *lanes]``, returns ``[H, W, *lanes]``.
+
+    Its gradient is written as its adjoint: the correlation of the cotangent, zero-padded by ``2r``,
+    with the mirrored taps ``(2r - di, 2r - dj, w)``, so the backward pass is the same shifted-slice
+    program as the forward one. (JAX's own transpose makes a ``pad`` of each tap, all summed in one
+    fusion, which XLA's CPU compiler takes steeply longer over as the taps grow once the maps carry a
+    lane axis wider than one: the gradient of the detectors' ~1000 taps on ``[50, 50, 3]`` maps took
+    156 s to compile cold on 2 loaded cores, 27 s on one lane, 8 s as the adjoint; the gradient is
+    the same to float32 rounding.)"""
     h, w = shape
     out = None
     for di, dj, wt in taps:
         term = xp[di:di + h, dj:dj + w] * wt
         out = term if out is None else out + term
     return out if out is not None else jnp.zeros((h, w) + xp.shape[2:], xp.dtype)
+
+
+def _shifted_sum_fwd(xp, taps, shape):
+    # The residual carries only ``xp``'s shape (zero-size): the correlation is linear.
+    return shifted_sum(xp, taps, shape), jnp.zeros(xp.shape[:2] + (0,), xp.dtype)
+
+
+def _shifted_sum_bwd(taps, shape, like, ct):
+    (ph, pw), (h, w) = like.shape[:2], shape
+    rh, rw = ph - h, pw - w  # 2r on each axis
+    ctp = padded_by(ct, rh, rw)
+    return (shifted_sum(ctp, tuple((rh - di, rw - dj, wt) for di, dj, wt in taps), (ph, pw)),)
+
+
+shifted_sum.defvjp(_shifted_sum_fwd, _shifted_sum_bwd)
 
 
 def box_sum(x: jax.Array, size: int) -> jax.Array:
