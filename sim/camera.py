@@ -3,19 +3,22 @@ onto the retina's grid as a height map (``tectum.reflex_height``'s input).
 
 The camera (``Camera``): a pinhole looking straight down from ``height`` cm above the table's centre
 (``(table_size / 2, table_size / 2)``), vertical field of view ``fovy`` degrees, ``size x size`` pixels
-(default 1.5 m, 24 degrees, 256 x 256: the 50 cm patch fills 78% of the image, about 0.25 cm a pixel at
-the table, some 16 pixels a retina square). Rendered headless through EGL (``tectum.sim`` sets
+(default 3 m, 12 degrees, 256 x 256: the 50 cm patch fills 79% of the image, about 0.25 cm a pixel at
+the table, some 16 pixels a retina square; high and narrow, so that a tall object hides little of the
+table beyond it: a 14 cm object 15 cm off the axis hides a 0.7 cm strip, 1.6 cm from 1.5 m at 24
+degrees, where the reflex fed the camera agreed with the exact map on 40 of 48 scenes against 44). Rendered headless through EGL (``tectum.sim`` sets
 ``MUJOCO_GL``, as for ``sim.render``), by
 MuJoCo's free camera (elevation -90 degrees, azimuth 90: image rows run along -y, columns along +x), with
 the hand moved out of sight; MuJoCo's depth buffer is the distance along the optical axis, so a pixel's
 height above the table is ``height - depth``.
 
 Back-projection: pixel ``(r, c)`` at depth ``d`` sees the point ``x = cx + (c + 0.5 - W/2) d / f``,
-``y = cy - (r + 0.5 - H/2) d / f`` (``f = (H/2) / tan(fovy/2)`` pixels), at that height. Resampling: a
-retina square's height is the mean height of the points that fall in it (area-weighted, as the
-height map of ``tectum.sim.heights`` is); a square no point falls in (hidden behind a tall object, or
-lost) is NaN: unknown, which the height reflex treats as neither empty nor graspable. What lies outside
-the picture is unknown too.
+``y = cy - (r + 0.5 - H/2) d / f`` (``f = (H/2) / tan(fovy/2)`` pixels), at that height. Resampling
+(``height_map``): a retina square's height is the mean height over the part of it the camera sees,
+each pixel weighted by its footprint on the table plane and pixels on walls left out, as the height
+map of ``tectum.sim.heights`` is a mean over area; a square no pixel sees (hidden behind a tall
+object, or lost) is NaN: unknown, which the height reflex treats as neither empty nor graspable. What
+lies outside the picture is unknown too.
 
 Sensor model (``noise``): Gaussian depth noise of ``sigma`` cm per pixel, and each pixel missing
 (no return) with probability ``dropout``, before back-projection.
@@ -34,15 +37,15 @@ import numpy as np
 from . import world
 from .trials import TrialConfig
 
-__all__ = ["Camera", "depth_image", "back_project", "height_map", "observe"]
+__all__ = ["Camera", "depth_image", "back_project", "walls", "height_map", "observe", "STEEP"]
 
 
 @dataclasses.dataclass(frozen=True)
 class Camera:
     """height: cm above the table; fovy: vertical field of view, degrees; size: pixels a side;
     sigma: depth noise, cm (std. dev. per pixel); dropout: probability that a pixel is missing."""
-    height: float = 150.0
-    fovy: float = 24.0
+    height: float = 300.0
+    fovy: float = 12.0
     size: int = 256
     sigma: float = 0.0
     dropout: float = 0.0
@@ -96,21 +99,51 @@ def back_project(depth, camera: Camera = Camera(), table_size: float = 50.0):
     return x, y, camera.height - depth
 
 
+STEEP = 3.0  # a pixel whose 3-D point rises (or falls) this many times faster than it moves across the table
+
+
+def walls(x, y, z) -> np.ndarray:
+    """``[size, size]`` bool: pixels that see a wall, a surface steeper than ``STEEP`` (rise over run)
+    toward both of their neighbours along an image axis. A vertical wall has no area seen from
+    above: its points lie on the object's outline at every height below the top, so they belong to
+    no square's mean height (the top's edge pixel and the table's pixel at the wall's foot are steep
+    toward one neighbour only, and are kept)."""
+    def steep(axis):
+        dz = np.abs(np.diff(z, axis=axis))
+        run = np.hypot(np.diff(x, axis=axis), np.diff(y, axis=axis))
+        s = dz > STEEP * run  # between pixel k and k + 1 along axis
+        pad = [(0, 0), (0, 0)]
+        pad[axis] = (1, 0)
+        before = np.pad(s, pad)  # between k - 1 and k
+        pad[axis] = (0, 1)
+        after = np.pad(s, pad)
+        return before & after
+    with np.errstate(invalid="ignore"):
+        return steep(0) | steep(1)
+
+
 def height_map(depth, camera: Camera = Camera(), shape=(50, 50), table_size: float = 50.0) -> np.ndarray:
-    """The height map ``[H, W]`` (cm) from a depth image: back-projected, then the mean height of the
-    points in each retina square; NaN (unknown) where none falls."""
+    """The height map ``[H, W]`` (cm) from a depth image: back-projected, then each retina square's
+    mean height over the area of it that the camera sees: each pixel weighs its footprint on the
+    table plane, ``(depth / f)^2`` (a surface nearer the camera has more, smaller pixels), and pixels
+    on walls (``walls``) weigh nothing. NaN (unknown) where no pixel sees the square: occluded behind
+    a tall object, missing, or outside the picture. (A square beyond a tall object's far edge may show
+    only a sliver of the top, the rest hidden, and then reads the top's height; calling squares seen
+    on under half their area unknown instead agreed with the exact map no better: 43 against 44 of
+    48 scenes, docs/measurements.md.)"""
     x, y, z = back_project(depth, camera, table_size)
     h, w = shape
-    ok = np.isfinite(x) & np.isfinite(y) & np.isfinite(z)
+    ok = np.isfinite(x) & np.isfinite(y) & np.isfinite(z) & ~walls(x, y, z)
     j = np.floor(x[ok] * w / table_size).astype(int)
     i = np.floor(y[ok] * h / table_size).astype(int)
+    area = (np.asarray(depth, float)[ok] / camera.focal) ** 2
     inside = (i >= 0) & (i < h) & (j >= 0) & (j < w)
     cell = i[inside] * w + j[inside]
-    total = np.bincount(cell, weights=z[ok][inside], minlength=h * w)
-    count = np.bincount(cell, minlength=h * w)
+    total = np.bincount(cell, weights=(z[ok] * area)[inside], minlength=h * w)
+    seen_area = np.bincount(cell, weights=area[inside], minlength=h * w)
     out = np.full(h * w, np.nan)
-    seen = count > 0
-    out[seen] = total[seen] / count[seen]
+    seen = seen_area > 0
+    out[seen] = total[seen] / seen_area[seen]
     return out.reshape(shape).astype(np.float32)
 
 

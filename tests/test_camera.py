@@ -38,20 +38,21 @@ def _same(a, b, k):
 
 @pytest.mark.slow
 def test_reflex_from_the_camera_decides_alike_and_grasps_soundly():
-    """Noiseless renders of stacked, mixed, standing and tall scenes: the same decision (grasp or
-    decline) as on the exact height map on >= 95% of them, and every grasp from the camera sound in 3-D
-    on the true bodies. (The same command, within 1 cm, 10 degrees and one slice, held on 9 of these 12
-    when measured: near-ties between two sides of a block or two slices flip on the camera's few-percent
-    height error at the objects' walls; docs/measurements.md.)"""
+    """Noiseless renders of stacked, mixed, standing and tall scenes: the same command (within 1 cm, 10
+    degrees and one slice) as on the exact height map on at least the issue's 95% of them, the same
+    decision on all, and every grasp from the camera sound in 3-D on the true bodies. Measured on 48
+    scenes (these four families, 12 each, seed 9): the same command on 44 (91.7%; 40 from 1.5 m at 24
+    degrees; 37 and 42 with the plain mean of the points, walls and footprints ignored), the same
+    decision on 48; the reflex fed the exact height map of the sim's boxes (what the camera sees)
+    agreed with the polygons' on 46. On these 12: 12. docs/measurements.md."""
     sc = [s for f in ("stacked", "mixed", "prisms", "tall") for s in heights.generate_heights(f, 3, seed=9)]
     seen = np.stack([camera.observe(s) for s in sc])
     exact = tectum.reflex_height(np.stack([s.height for s in sc]))
     got = tectum.reflex_height(seen)
-    assert np.mean(np.asarray(exact.valid) == np.asarray(got.valid)) >= 0.95
+    assert np.all(np.asarray(exact.valid) == np.asarray(got.valid))
     assert all(heights.sound(s, jax.tree_util.tree_map(lambda v: v[k], got)) for k, s in enumerate(sc)
                if bool(got.valid[k]))
-    same = np.mean([_same(exact, got, k) for k in range(len(sc))])
-    assert same >= 0.5  # a floor that catches a mis-registered camera (a flipped axis agrees on none)
+    assert np.mean([_same(exact, got, k) for k in range(len(sc))]) >= 0.95
 
 
 @pytest.mark.slow
