@@ -35,12 +35,7 @@ def openings(config) -> np.ndarray:
 def padded(x: jax.Array, r: int) -> jax.Array:
     """``x [H, W, *lanes]`` zero-padded by ``r`` on both sheet axes, materialised (a pad fused into the
     slices that read it is many times slower on the CPU)."""
-    return padded_by(x, r, r)
-
-
-def padded_by(x: jax.Array, rh: int, rw: int) -> jax.Array:
-    """``padded`` by ``rh`` rows and ``rw`` columns on each side."""
-    pad = [(rh, rh), (rw, rw)] + [(0, 0)] * (x.ndim - 2)
+    pad = [(r, r), (r, r)] + [(0, 0)] * (x.ndim - 2)
     return jax.lax.optimization_barrier(jnp.pad(x, pad))
 
 
@@ -49,13 +44,14 @@ def shifted_sum(xp: jax.Array, taps, shape) -> jax.Array:
     """``sum_t w_t xp[di_t : di_t + H, dj_t : dj_t + W]`` over ``taps = ((di, dj, w), ...)``: a sparse
     cross-correlation of a padded sheet ``xp [H + 2r, W + 2r, *lanes]``, returns ``[H, W, *lanes]``.
 
-    Its gradient is written as its adjoint: the correlation of the cotangent, zero-padded by ``2r``,
-    with the mirrored taps ``(2r - di, 2r - dj, w)``, so the backward pass is the same shifted-slice
-    program as the forward one. (JAX's own transpose makes a ``pad`` of each tap, all summed in one
-    fusion, which XLA's CPU compiler takes steeply longer over as the taps grow once the maps carry a
-    lane axis wider than one: the gradient of the detectors' ~1000 taps on ``[50, 50, 3]`` maps took
-    156 s to compile cold on 2 loaded cores, 27 s on one lane, 8 s as the adjoint; the gradient is
-    the same to float32 rounding.)"""
+    Its gradient is its transpose written the same way (``_shifted_sum_bwd``): the correlation of the
+    zero-padded cotangent with the mirrored taps. Left to autodiff, every tap's slice transposes into
+    a pad of the whole sheet, and XLA took minutes to compile the reflex's gradient on two cores
+    (docs/measurements.md)."""
+    return _shifted_sum(xp, taps, shape)
+
+
+def _shifted_sum(xp, taps, shape):
     h, w = shape
     out = None
     for di, dj, wt in taps:
@@ -65,25 +61,40 @@ def shifted_sum(xp: jax.Array, taps, shape) -> jax.Array:
 
 
 def _shifted_sum_fwd(xp, taps, shape):
-    # The residual carries only ``xp``'s shape (zero-size): the correlation is linear.
-    return shifted_sum(xp, taps, shape), jnp.zeros(xp.shape[:2] + (0,), xp.dtype)
+    return _shifted_sum(xp, taps, shape), xp.shape
 
 
-def _shifted_sum_bwd(taps, shape, like, ct):
-    (ph, pw), (h, w) = like.shape[:2], shape
-    rh, rw = ph - h, pw - w  # 2r on each axis
-    ctp = padded_by(ct, rh, rw)
-    return (shifted_sum(ctp, tuple((rh - di, rw - dj, wt) for di, dj, wt in taps), (ph, pw)),)
+def _shifted_sum_bwd(taps, shape, xp_shape, g):
+    """``d xp [p, q] = sum_t w_t g[p - di_t, q - dj_t]`` (zero outside ``g``): ``g`` padded so that
+    every read is a slice, then the mirrored taps."""
+    (h, w), (hp, wp) = shape, xp_shape[:2]
+    if not taps:
+        return (jnp.zeros(xp_shape, g.dtype),)
+    top, left = max(t[0] for t in taps), max(t[1] for t in taps)
+    bottom = hp - h - min(t[0] for t in taps)
+    right = wp - w - min(t[1] for t in taps)
+    gp = jax.lax.optimization_barrier(jnp.pad(g, [(top, bottom), (left, right)] + [(0, 0)] * (g.ndim - 2)))
+    mirrored = tuple((top - di, left - dj, wt) for di, dj, wt in taps)
+    return (shifted_sum(gp, mirrored, (hp, wp)),)
 
 
 shifted_sum.defvjp(_shifted_sum_fwd, _shifted_sum_bwd)
 
 
+@functools.partial(jax.custom_vjp, nondiff_argnums=(1,))
 def box_sum(x: jax.Array, size: int) -> jax.Array:
     """Sum over a centred ``size x size`` window (odd ``size``) of ``x [H, W, *lanes]``, zero beyond
-    the edge: two separable passes of shifted slices."""
+    the edge: two separable passes of shifted slices. The operator is its own transpose (a centred
+    window, zero beyond the edge), and so is its gradient (``shifted_sum`` says why it is written out)."""
+    return _box_sum(x, size)
+
+
+def _box_sum(x, size):
     r = size // 2
     h, w = x.shape[:2]
     xp = padded(x, r)
     rows = sum(xp[s:s + h] for s in range(size))
     return sum(rows[:, s:s + w] for s in range(size))
+
+
+box_sum.defvjp(lambda x, size: (_box_sum(x, size), None), lambda size, _, g: (box_sum(g, size),))
