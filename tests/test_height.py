@@ -147,9 +147,12 @@ def test_command_follows_shifts():
     assert _equivariant(shift, _height_maps(32)) >= 0.97
 
 
-@pytest.mark.xfail(strict=False, reason="failed in the last run before the deadline, cause not yet isolated: "
-                   "bench.success measured 7/8 stacked grasps sound in 3-D (one holds the block at the "
-                   "fingertips: the slot's inner half 0.24 < 0.5 of a square), all 8 valid and held")
+@pytest.mark.xfail(strict=False, reason="issue 12, open: 7 of 8 grasped at z = 4.37-4.5, all sound in 3-D; "
+                   "scene 3 is declined by the reflex's own veto although its command (z 4.5) is sound on "
+                   "the true sheets: where the top block's corner meets the base's edge three levels share a "
+                   "3 x 3 neighbourhood (table side 2.24, base 3.65, block 8.33) and the two-level reading "
+                   "overstates the block there (0.29 against 0.08 of a square) and the base's edge row. "
+                   "docs/measurements.md")
 def test_stacked_blocks_are_grasped_by_the_top_above_the_support():
     sc = heights.generate_heights("stacked", 8, seed=41)
     h = tectum.reflex_height(np.stack([s.height for s in sc]))
