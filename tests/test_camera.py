@@ -26,6 +26,18 @@ def test_back_projection_of_a_flat_table_is_its_grid():
     assert np.all(np.isnan(camera.height_map(lost, cam)))  # no return: unknown, not empty
 
 
+@pytest.mark.slow
+def test_a_tall_box_off_the_axis_is_its_exact_height_map():
+    """A 4 x 4 x 12 cm box 12 cm off the optical axis, on the grid: the camera's height map is the exact
+    one (walls seen in perspective weigh nothing; the top's pixels, nearer and smaller, weigh their
+    footprint). The squares at the wall's foot read the wall's points without ``walls``: 2.5 cm from
+    1.5 m, where the table is."""
+    box = np.array([[35.0, 20.0], [39.0, 20.0], [39.0, 24.0], [35.0, 24.0]])
+    bodies = [heights.Body(box, 0.0, 12.0)]
+    hm = camera.height_map(camera.depth_image(bodies))
+    np.testing.assert_allclose(hm[10:40, 10:45], heights.height_map(bodies)[10:40, 10:45], atol=0.05)
+
+
 def _same(a, b, k):
     if bool(a.valid[k]) != bool(b.valid[k]):
         return False
