@@ -5,7 +5,8 @@
 Times ``tectum.reflex`` with ``ReflexConfig(adapt=True)`` (the default) and ``adapt=False`` (the
 paper's raw retina) on the same scenes (``sim.scenes`` families), at each batch size, in one run:
 the two programs are compiled apart (``lower().compile()``) and their repeats interleaved, so both see
-the same machine load; each figure is a median over repeats. Two pools: the exact retinas
+the same machine load; each figure is a median over repeats, of wall time and of the process's CPU time
+(``time.process_time``, every thread: on a shared machine less moved by other processes). Two pools: the exact retinas
 (``clean``) and the same scenes as a camera gives them (``camera``: every sensor model at half its
 top level, ``sim.scenes.perturb``), where the stage's deblurring runs. Reports seconds per scene of
 each and their ratio (issue 14: at most 1.2 at batch). Writes JSON.
@@ -51,17 +52,22 @@ def main(argv=None) -> dict:
         out = result["batches"][str(bsz)] = {}
         for name, x in xs.items():
             times = {k: [] for k in configs}
+            cpu = {k: [] for k in configs}
             for k, c in configs.items():
                 jax.block_until_ready(progs[k](x, c))
             for i in range(a.repeats):  # interleaved, the order alternating (ABBA): drift cancels
                 for k in (list(configs) if i % 2 == 0 else list(configs)[::-1]):
-                    t0 = time.perf_counter()
+                    t0, c0 = time.perf_counter(), time.process_time()
                     jax.block_until_ready(progs[k](x, configs[k]))
                     times[k].append(time.perf_counter() - t0)
+                    cpu[k].append(time.process_time() - c0)
             per = {k: float(np.median(v)) / bsz for k, v in times.items()}
-            out[name] = {"seconds_per_scene": per, "ratio": per["adapted"] / per["raw"]}
+            per_cpu = {k: float(np.median(v)) / bsz for k, v in cpu.items()}
+            out[name] = {"seconds_per_scene": per, "ratio": per["adapted"] / per["raw"],
+                         "cpu_seconds_per_scene": per_cpu, "cpu_ratio": per_cpu["adapted"] / per_cpu["raw"]}
             print(f"batch {bsz:>5} {name:>6}: adapted {1e6 * per['adapted']:9.1f} us/scene, raw "
-                  f"{1e6 * per['raw']:9.1f} us/scene, ratio {per['adapted'] / per['raw']:.3f}", flush=True)
+                  f"{1e6 * per['raw']:9.1f} us/scene, ratio {per['adapted'] / per['raw']:.3f} "
+                  f"(CPU time {per_cpu['adapted'] / per_cpu['raw']:.3f})", flush=True)
             _common.write_json(a.json, result)
     return result
 

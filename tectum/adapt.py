@@ -36,15 +36,18 @@ on one retina ``[H, W, *lanes]`` (trailing lane axes are independent retinas):
   4. The eye's optics undone. Defocus spreads an edge over ``2 sigma_b`` squares and fills a narrow
      gap between an object and a finger's place with grey, which the hand's footprint check reads
      as object. A retina's centre-surround fields are matched to its own eye's optics and undo part
-     of their blur (Srinivasan, Laughlin & Dubs 1982, Proc. R. Soc. B 216:427; Atick & Redlich 1992,
-     Neural Comput. 4:196). Here the point spread is read from the edges themselves
-     (``edge_spread``: a straight Gaussian-blurred edge of unit contrast has ``sqrt(pi) int y (1 - y)
-     = sigma int |grad y|``; ``blur_sigma``) and, where it exceeds ``SIGMA_LOW`` squares, undone by
-     ``RL_ITERATIONS`` steps of Richardson-Lucy deconvolution (Richardson 1972, JOSA 62:55; Lucy
-     1974, AJ 79:745): ``f <- f K(y / K f)``, each step a divisive comparison of the input with the
-     re-blurred estimate (a centre-surround gain), non-negative and darkness-preserving (``deblur``).
-     A sharpening curve on each square alone (``Phi(k Phi^-1 y)``, exact for straight edges) was
-     tried first and restored less (docs/measurements.md: real objects, blur 1.0).
+     of their blur, as a Wiener filter set by the signal-to-noise ratio would (Srinivasan, Laughlin &
+     Dubs 1982, Proc. R. Soc. B 216:427; Atick & Redlich 1992, Neural Comput. 4:196). Here the point
+     spread is read from the edges themselves (``edge_spread``: a straight Gaussian-blurred edge of
+     unit contrast has ``sqrt(pi) int y (1 - y) = sigma int |grad y|``; ``blur_sigma``) and, where it
+     exceeds ``SIGMA_LOW`` squares, undone by that filter (Wiener 1949; Helstrom 1967, JOSA 57:297),
+     along rows and then columns: ``W(w) = G(w) / (G(w)^2 + lambda)``, ``G`` the sampled Gaussian's
+     frequency response, ``lambda = WIENER_LAMBDA + WIENER_NOISE sigma^2`` (the noise ``sigma`` of
+     step 3: a noisier retina is sharpened less), as a ``2 WIENER_RADIUS + 1``-tap filter of unit sum,
+     then clipped to [0, 1] (``deblur``). Tried before it (docs/measurements.md): a sharpening curve
+     on each square alone (``Phi(k Phi^-1 y)``, exact for straight edges), which restored less; 30
+     steps of Richardson-Lucy, as robust on the drawn families (better under noise alone) and less on
+     the real objects at a blur of one square, at 30 times the filter's cost.
   5. Grey beyond the edges that is left (shadows, haze): a last soft threshold
      ``grey_threshold * ramp(G)``, ``G`` the share of the dark squares that are grey
      (``EDGE_EPS < y < 1 - EDGE_EPS``) with no bright square among their eight neighbours (on the
@@ -62,9 +65,9 @@ sigma is 0 (most squares are table, whose residual is exactly 0), the edges' spr
 Cost: every filter is a few shifted slices of an edge-padded sheet: the 3 x 3 means two passes of
 three, the surround's minimum and maximum separable and by doubling (``ceil(log2 n) + 1`` slices per
 axis for a window of ``n``), so the stage costs a few dozen whole-sheet operations, against the
-detectors' hundreds. Richardson-Lucy costs about 900 more (30 steps of two separable 7-tap
-Gaussians); on JAX a ``lax.cond`` skips it for a batch where no retina is blurred (under ``vmap``,
-as in ``tectum.sheets``, both branches run). The same code runs on numpy (``xp=numpy``, the serial organisation's float64)
+detectors' hundreds (XLA's cost analysis of a 32-lane pass: the stage 4% of the raw reflex's
+flops); the deconvolution is two 11-tap passes, run on every retina (no branch: under ``vmap`` a
+``lax.cond`` runs both sides anyway) and kept only where the optics read blurred. The same code runs on numpy (``xp=numpy``, the serial organisation's float64)
 and on ``jax.numpy`` (jitted, batched on lanes and differentiable in the retina almost everywhere).
 """
 from __future__ import annotations
@@ -76,7 +79,8 @@ import jax.numpy as jnp
 import numpy as np
 
 __all__ = ["adapt", "background", "noise_level", "greyness", "soft_threshold", "edge_spread", "blur_sigma",
-           "deblur", "S0", "SPREAD_BIAS", "SIGMA_LOW", "SIGMA_HIGH", "RL_RADIUS", "RL_ITERATIONS", "RL_FLOOR",
+           "deblur", "wiener_taps", "S0", "SPREAD_BIAS", "SIGMA_LOW", "SIGMA_HIGH", "PSF_RADIUS", "WIENER_RADIUS",
+           "WIENER_FREQS", "WIENER_LAMBDA", "WIENER_NOISE",
            "EDGE_EPS", "GREY_LOW", "GREY_HIGH", "OUTLIER", "MAX_BACKGROUND", "MAD_TO_SIGMA",
            "MEDIAN_RANGE", "MEDIAN_STEPS"]
 
@@ -92,8 +96,11 @@ GRAD_FLOOR = 1e-12  # inside the gradient's square root: differentiable where th
 # curved outlines widen it: 1.25 at a blur of 1 square, docs/measurements.md)
 SPREAD_BIAS = 1.25
 SIGMA_LOW, SIGMA_HIGH = 0.35, 0.45  # blur (squares) below which the optics are taken as exact, and full
-RL_RADIUS, RL_ITERATIONS = 3, 30  # Richardson-Lucy: the point spread's half-width (squares), steps
-RL_FLOOR = 1e-6  # the re-blurred estimate's floor in Richardson-Lucy's ratio
+PSF_RADIUS = 3  # the modelled point spread's half-width (squares): a sampled Gaussian of 7 taps
+WIENER_RADIUS, WIENER_FREQS = 5, 64  # the inverse filter's half-width (squares); frequencies it is designed on
+# the filter's regularisation: a floor (its gain is at most 1 / (2 sqrt(lambda)), 3.5), and the noise's
+# share (tried: 0.02 + {10, 30, 100} sigma^2 and 0.005 - 0.1 alone; docs/measurements.md)
+WIENER_LAMBDA, WIENER_NOISE = 0.02, 100.0
 # median |y - mean_3x3 y| of Gaussian noise of unit deviation: 0.6745 * sqrt(1 - 1/9)
 MAD_TO_SIGMA = 1.0 / (0.6745 * math.sqrt(8.0 / 9.0))
 
@@ -235,36 +242,32 @@ def blur_sigma(y, xp=jnp):
     return xp.where(sigma > SIGMA_LOW, gate * sigma, 0.0)
 
 
-def _gaussian(xp, f, taps):
-    """``f [H, W, *lanes]`` through the separable Gaussian of ``taps [2 RL_RADIUS + 1, *lanes]``, the
-    sheet's edge squares continued beyond it (the camera's view beyond the retina: table)."""
-    for axis in (0, 1):
-        p = _pad(xp, f, RL_RADIUS, (axis,), "edge")
-        n = f.shape[axis]
-        f = sum(taps[i] * _shifted(p, axis, i, n) for i in range(2 * RL_RADIUS + 1))
-    return f
-
-
-def deblur(y, sigma, xp=jnp):
-    """``y [H, W, *lanes]`` restored from a Gaussian point spread of ``sigma [*lanes]`` squares:
-    ``RL_ITERATIONS`` steps of Richardson-Lucy, ``f <- f K(y / K f)`` from ``f = y`` (non-negative,
-    darkness-preserving), clipped to [0, 1]; ``y`` itself where ``sigma`` is 0."""
+def wiener_taps(sigma, noise, xp=jnp):
+    """The inverse filter ``[2 WIENER_RADIUS + 1, *lanes]`` (unit sum) of a Gaussian point spread of
+    ``sigma [*lanes]`` squares (sampled on ``2 PSF_RADIUS + 1`` taps, unit sum) at a noise level
+    ``noise [*lanes]``: the Wiener response ``G / (G^2 + lambda)`` on ``WIENER_FREQS`` frequencies,
+    back to taps by its cosine series (the response is real and even)."""
     sig = xp.maximum(sigma, 1e-3)
-    taps = xp.stack([xp.exp(-0.5 * (i / sig) ** 2) for i in range(-RL_RADIUS, RL_RADIUS + 1)])
-    taps = taps / xp.sum(taps, axis=0)
+    g = xp.stack([xp.exp(-0.5 * (i / sig) ** 2) for i in range(-PSF_RADIUS, PSF_RADIUS + 1)])
+    g = g / xp.sum(g, axis=0)
+    w = (2 * np.pi / WIENER_FREQS) * np.arange(WIENER_FREQS).reshape((-1,) + (1,) * (g.ndim - 1))
+    G = g[PSF_RADIUS] + sum(2 * g[PSF_RADIUS + i] * np.cos(i * w) for i in range(1, PSF_RADIUS + 1))
+    W = G / (G * G + WIENER_LAMBDA + WIENER_NOISE * noise * noise)
+    h = xp.stack([xp.mean(W * np.cos(j * w), axis=0) for j in range(-WIENER_RADIUS, WIENER_RADIUS + 1)])
+    return h / xp.sum(h, axis=0)
 
-    def step(_, f):
-        return f * _gaussian(xp, y / xp.maximum(_gaussian(xp, f, taps), RL_FLOOR), taps)
 
-    if xp is jnp:
-        restored = lambda: jax.lax.fori_loop(0, RL_ITERATIONS, step, y)
-        f = jax.lax.cond(jnp.any(sigma > 0), restored, lambda: y)
-    elif np.any(sigma > 0):
-        f = y
-        for i in range(RL_ITERATIONS):
-            f = step(i, f)
-    else:
-        return y
+def deblur(y, sigma, noise, xp=jnp):
+    """``y [H, W, *lanes]`` restored from a Gaussian point spread of ``sigma [*lanes]`` squares at a
+    noise level ``noise [*lanes]``: ``wiener_taps`` along rows, then columns (the sheet's edge squares
+    continued beyond it: the camera's view beyond the retina is table), clipped to [0, 1]; ``y``
+    itself where ``sigma`` is 0."""
+    h = wiener_taps(sigma, noise, xp)
+    f = y
+    for axis in (0, 1):
+        p = _pad(xp, f, WIENER_RADIUS, (axis,), "edge")
+        n = f.shape[axis]
+        f = sum(h[i] * _shifted(p, axis, i, n) for i in range(2 * WIENER_RADIUS + 1))
     return xp.where(sigma > 0, xp.clip(f, 0.0, 1.0), y)
 
 
@@ -294,7 +297,8 @@ def adapt(retina, config, xp=jnp):
     lo, hi = (fixed(v) for v in _neighbours(xp, y))
     ramp = xp.clip((greyness(y, lo, xp) - GREY_LOW) / (GREY_HIGH - GREY_LOW), 0.0, 1.0)
     y = xp.where(y > hi + OUTLIER, hi, xp.where(y < lo - OUTLIER, lo, y))
-    tau = config.noise_gain * noise_level(y, xp)
+    noise = noise_level(y, xp)
+    tau = config.noise_gain * noise
     y = xp.where(tau > 0, 1.0 - soft_threshold(1.0 - soft_threshold(y, tau, xp), tau, xp), y)
-    y = deblur(y, fixed(blur_sigma(y, xp)), xp)
+    y = deblur(y, fixed(blur_sigma(y, xp)), fixed(noise), xp)
     return soft_threshold(y, config.grey_threshold * ramp, xp)

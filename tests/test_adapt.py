@@ -68,12 +68,14 @@ def _oracle(r, config=CONFIG):
     spread = math.sqrt(math.pi) * (y * (1 - y)).sum() / max(np.hypot(gx, gy).sum(), 1e-6)
     blur = math.sqrt(max(spread ** 2 - 1 / 12, 0)) / A.SPREAD_BIAS
     blur *= np.clip((blur - A.SIGMA_LOW) / (A.SIGMA_HIGH - A.SIGMA_LOW), 0, 1)
-    if blur > 0:  # Richardson-Lucy with that point spread
-        psf = lambda v: ndimage.gaussian_filter(v, blur, mode="nearest", radius=A.RL_RADIUS)
-        f = y
-        for _ in range(A.RL_ITERATIONS):
-            f = f * psf(y / np.maximum(psf(f), A.RL_FLOOR))
-        y = np.clip(f, 0, 1)
+    if blur > 0:  # the Wiener filter of that point spread, designed by the FFT, applied by ndimage
+        psf = np.exp(-0.5 * (np.arange(-A.PSF_RADIUS, A.PSF_RADIUS + 1) / blur) ** 2)
+        G = np.fft.fft(np.roll(np.pad(psf / psf.sum(), (0, A.WIENER_FREQS - psf.size)), -A.PSF_RADIUS)).real
+        h = np.roll(np.fft.ifft(G / (G ** 2 + A.WIENER_LAMBDA + A.WIENER_NOISE * sigma_stage ** 2)).real,
+                    A.WIENER_RADIUS)[:2 * A.WIENER_RADIUS + 1]
+        for axis in (0, 1):
+            y = ndimage.correlate1d(y, h / h.sum(), axis=axis, mode="nearest")
+        y = np.clip(y, 0, 1)
     ramp = np.clip((g - A.GREY_LOW) / (A.GREY_HIGH - A.GREY_LOW), 0, 1)
     return soft(y, float(config.grey_threshold) * ramp)
 
