@@ -32,8 +32,8 @@ retinas as a camera gives them (``tectum.sim.scenes.perturb``: each model at eac
 then ``done_all``: noise, blur, table and gradient together at half their top levels), with the
 retina's adaptation stage (``adapted``, the default) and without it (``raw``,
 ``ReflexConfig(adapt=False)``). Per condition and config: ``soundness`` judged on the clean scene (the
-true picture, not the one the reflex saw: ``tectum.hand.sound`` on the clean retina; the real
-objects' true shape, their clean retina's beside it as ``soundness_retina``), ``success`` of the
+true picture, not the one the reflex saw: its true polygons, ``sound_on_scenes``; the real objects'
+true shape), ``tectum.hand.sound`` on the clean retina's squares beside it as ``soundness_retina``, ``success`` of the
 command's native MuJoCo trial on the true scene (the adapted reflex's; ``--raw-trials`` the raw
 one's too, ``--no-trials`` none), and each rate's paired
 difference from the same config on the clean retina with its standard error (``*_delta_points``,
@@ -141,9 +141,10 @@ def _sensor_sweep(families, a, rcfg, tcfg):
               "seed": a.seed, "trials": "native MuJoCo (tectum.sim.trials prepare/run/outcome)" if trials else None,
               "levels": {k: list(v) for k, v in sim_scenes.LEVELS.items()},
               "definitions": {"soundness": "the reflex's command (from the perturbed retina) sound on the clean "
-                                           "scene: tectum.hand.sound on the clean retina; on the real objects "
-                                           "their true shape (sim.objects.sound_on_shape), soundness_retina the "
-                                           "clean retina's; invalid counts as unsound",
+                                           "scene: its true polygons (sim.objects.sound_on_scenes); on the real "
+                                           "objects their true shape (sim.objects.sound_on_shape); "
+                                           "soundness_retina tectum.hand.sound on the clean retina's squares; "
+                                           "invalid counts as unsound",
                               "success": "the command's grasp trial on the true scene succeeded (declined: fails)",
                               "delta_points": "100 (rate - rate on the clean retina), same config, paired scenes",
                               "delta_se_points": "its standard error, 100 sqrt(var(d) / n) over the paired "
@@ -168,9 +169,8 @@ def _sensor_sweep(families, a, rcfg, tcfg):
             for name, cfg in configs.items():
                 cmd = GraspCommand(*(np.asarray(v) for v in tectum_reflex(jnp.asarray(x), cfg)))
                 ok = np.asarray(_geometry(jnp.asarray(clean), cmd)[0]) & cmd.valid
-                f = {"soundness_retina": ok} if fam in REAL else {"soundness": ok}
-                if fam in REAL:
-                    f["soundness"] = real.sound_true(objs, cmd, cfg)
+                f = {"soundness_retina": ok,
+                     "soundness": real.sound_true(objs, cmd, cfg) if fam in REAL else sound_on_scenes(scenes, cmd, cfg.hand)}
                 f["valid"] = np.asarray(cmd.valid, bool)
                 flags[(model, level, name)] = f
                 cmds.append(cmd)
