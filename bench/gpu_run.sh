@@ -20,6 +20,8 @@
 #   trials   bench.trials --device gpu: MJX at 1024 .. 65536 trials against native MuJoCo on all the
 #            machine's cores up to $NATIVE_MAX trials -> trials_gpu.json (+ .png)
 #   success  bench.success --device gpu --engine mjx, $SUCCESS_N scenes a family -> success_gpu.json
+#   adapt    bench.adapt --device gpu: the retina's adaptation stage against the raw reflex, paired and
+#            interleaved, batches $ADAPT_BATCHES -> adapt_gpu.json (not in the default stages)
 # and log.txt (versions, the card, nvidia-smi, then everything printed). At most 8 files come back
 # from a call: run the stages over two or more calls (as above), not all at once, to keep every PNG.
 #
@@ -47,6 +49,8 @@ NATIVE_MAX=${NATIVE_MAX:-16384}
 NATIVE_1THREAD_MAX=${NATIVE_1THREAD_MAX:-1024}
 SUCCESS_N=${SUCCESS_N:-2048}
 SUCCESS_FAMILIES=${SUCCESS_FAMILIES:-}
+ADAPT_BATCHES=${ADAPT_BATCHES:-1,256,4096,65536}
+T_ADAPT=${T_ADAPT:-300}
 STAGES=${*:-smoke reflex trials success}
 
 mkdir -p "$OUT" "$RUN"
@@ -107,7 +111,9 @@ for s in $STAGES; do
                --threads "$NPROC" --workers "$WORKERS" --json "$OUT/trials_gpu.json" ;;
     success) stage success "$T_SUCCESS" "$PY" -m bench.success --device gpu --engine mjx --n "$SUCCESS_N" \
                --workers "$WORKERS" ${SUCCESS_FAMILIES:+--families $SUCCESS_FAMILIES} --json "$OUT/success_gpu.json" ;;
-    *) say "unknown stage $s (smoke, reflex, trials, success)" ;;
+    adapt)   stage adapt "$T_ADAPT" "$PY" -m bench.adapt --device gpu --batch-sizes "$ADAPT_BATCHES" --repeats 15 \
+               --json "$OUT/adapt_gpu.json" ;;
+    *) say "unknown stage $s (smoke, reflex, trials, success, adapt)" ;;
   esac
 done
 say "done: $(ls "$OUT" | tr '\n' ' ')"
