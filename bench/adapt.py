@@ -5,11 +5,11 @@
 Times ``tectum.reflex`` with ``ReflexConfig(adapt=True)`` (the default) and ``adapt=False`` (the
 paper's raw retina) on the same scenes (``sim.scenes`` families), at each batch size, in one run:
 the two programs are compiled apart (``lower().compile()``) and their repeats interleaved, so both see
-the same machine load; each figure is a median over repeats, of wall time and of the process's CPU time
-(``time.process_time``, every thread: on a shared machine less moved by other processes). Two pools: the exact retinas
-(``clean``) and the same scenes as a camera gives them (``camera``: every sensor model at half its
-top level, ``sim.scenes.perturb``), where the stage's deblurring runs. Reports seconds per scene of
-each and their ratio (issue 14: at most 1.2 at batch). Writes JSON.
+the same machine load; each figure is a median over repeats, of wall time and of the process's CPU
+time (``time.process_time``, every thread: on a shared machine less moved by other processes). Two
+pools: the exact retinas (``clean``) and the same scenes as a camera gives them (``camera``: every
+sensor model at half its top level, ``sim.scenes.perturb``), where the stage's deconvolution is kept.
+Reports seconds per scene of each and their ratio (issue 14: at most 1.2 at batch). Writes JSON.
 """
 from __future__ import annotations
 

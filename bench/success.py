@@ -33,14 +33,13 @@ then ``done_all``: noise, blur, table and gradient together at half their top le
 retina's adaptation stage (``adapted``, the default) and without it (``raw``,
 ``ReflexConfig(adapt=False)``). Per condition and config: ``soundness`` judged on the clean scene (the
 true picture, not the one the reflex saw: its true polygons, ``sound_on_scenes``; the real objects'
-true shape), ``tectum.hand.sound`` on the clean retina's squares beside it as ``soundness_retina``, ``success`` of the
-command's native MuJoCo trial on the true scene (the adapted reflex's; ``--raw-trials`` the raw
-one's too, ``--no-trials`` none), and each rate's paired
-difference from the same config on the clean retina with its standard error (``*_delta_points``,
+true shape), ``tectum.hand.sound`` on the clean retina's squares beside it as ``soundness_retina``,
+``success`` of the command's native MuJoCo trial on the true scene (the adapted reflex's;
+``--raw-trials`` the raw one's too, ``--no-trials`` none), and each rate's paired difference from the same config on the clean retina with its standard error (``*_delta_points``,
 ``*_delta_se_points``); ``summary`` pools the drawn families and gives each real split alone.
 
-  python -m bench.success --sensors --n 16 --json bench/results/sensors_families.json
-  python -m bench.success --sensors --families urdf_train --n 64 --json bench/results/sensors_urdf_train.json
+  python -m bench.success --sensors --no-trials --n 16 --json bench/results/sensors_families.json
+  python -m bench.success --sensors --no-trials --families urdf_train --n 128 --json bench/results/sensors_urdf_train.json
 
 Compute per grasp (``bench.baselines.compute``): FLOPs from XLA's cost analysis of the one-scene
 program, and wall time per grasp measured here (commands computed in fixed chunks of ``--chunk``

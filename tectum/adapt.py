@@ -67,8 +67,8 @@ three, the surround's minimum and maximum separable and by doubling (``ceil(log2
 axis for a window of ``n``), so the stage costs a few dozen whole-sheet operations, against the
 detectors' hundreds (XLA's cost analysis of a 32-lane pass: the stage 4% of the raw reflex's
 flops); the deconvolution is two 11-tap passes, run on every retina (no branch: under ``vmap`` a
-``lax.cond`` runs both sides anyway) and kept only where the optics read blurred. The same code runs on numpy (``xp=numpy``, the serial organisation's float64)
-and on ``jax.numpy`` (jitted, batched on lanes and differentiable in the retina almost everywhere).
+``lax.cond`` runs both sides anyway) and kept only where the optics read blurred. The same code
+runs on numpy (``xp=numpy``, the serial organisation's float64) and on ``jax.numpy`` (jitted, batched on lanes and differentiable in the retina almost everywhere).
 """
 from __future__ import annotations
 
@@ -235,7 +235,8 @@ def edge_spread(y, xp=jnp):
 def blur_sigma(y, xp=jnp):
     """The optics' point spread ``[*lanes]`` (standard deviation, squares) read from the edges: the
     edge spread less an exact retina's (``S0``, in quadrature), over ``SPREAD_BIAS``; 0 below
-    ``SIGMA_LOW``, full from ``SIGMA_HIGH`` (exact retinas read up to 0.30: a 2-wide bar with half-covered edge squares, tests/test_reflex.py)."""
+    ``SIGMA_LOW``, full from ``SIGMA_HIGH`` (exact retinas read up to 0.30: a 2-wide bar with
+    half-covered edge squares, tests/test_reflex.py)."""
     s = edge_spread(y, xp)
     sigma = xp.sqrt(xp.maximum(s * s - S0 * S0, 0.0)) / SPREAD_BIAS
     gate = xp.clip((sigma - SIGMA_LOW) / (SIGMA_HIGH - SIGMA_LOW), 0.0, 1.0)
