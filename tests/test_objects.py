@@ -176,6 +176,7 @@ def test_exhaustive_on_shape_counts_match_a_direct_count():
 
 # --- trials ---------------------------------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_fallback_candidates_serial_equals_parallel(rgb_names):
     """The fit's fallbacks (``tectum.fit.candidates``: the averaged command turned, then each
     orientation's winning region) on real objects: the first three rgb_train objects of the seeded
