@@ -356,7 +356,10 @@ def choose(averaged, best, others, retina, config, seen=None, test=None):
 
     def regional_list():
         shape = jax.eval_shape(others)
-        none = lambda: jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shape)
+        # zeros shaped from a lane input, not constants: under shard_map both branches must vary
+        # over the same mesh axes (tests/test_sharding.py, tests/test_distributed.py)
+        none = lambda: jax.tree_util.tree_map(
+            lambda s: jnp.broadcast_to(jnp.zeros_like(averaged.x, s.dtype), s.shape), shape)
         cmds = jax.lax.cond(jnp.any(~done[-1] & averaged.valid), others, none)
         return [jax.tree_util.tree_map(lambda v: v[r], cmds) for r in range(shape.x.shape[0])]
 
