@@ -24,13 +24,15 @@ the true shape, so a wide opening on a small object is not sound. Among the soun
 has the largest
 
   score = inner + slot - MARGIN_COST (darkness within ``MARGIN`` inside the fingers and the palm)
-          - BRUSH_COST (darkness under the fingers and the palm) + OPEN_GAIN w - MOVE_COST (|ds| + |dt|),
+          - BRUSH_COST (darkness under the fingers and the palm) + OPEN_GAIN w - MOVE_COST (|ds| + |dt|)
+          - STRADDLE_COST min(darkness under the left finger, under the right one),
 
 so the hand takes as much of the object as deep as it can (a full-hand grasp wherever one exists: the
 inner half fills only when the palm is near the object, a fingertip grasp holds little there: this is
-the bias toward full-hand grasps), keeps its fingers clear of the object's edges, opens as far as the
-neighbourhood allows, and moves no further from the averaged command than it must. No sound pose: the
-command is not valid (the object is declined).
+the bias toward full-hand grasps), keeps its fingers clear of the object's edges and, where it cannot,
+at least one finger (an object under both is wider than the opening there, and blocks the descent in
+physics), opens as far as the neighbourhood allows, and moves no further from the averaged command
+than it must. No sound pose: the command is not valid (the object is declined).
 
 Sub-square precision. A boundary square's darkness proportion says how much of it the object covers;
 its neighbours say on which side. Each square is read as a half-plane edge: its normal is the
@@ -93,6 +95,16 @@ BRUSH_COST = 20.0  # per square of darkness under a finger or the palm (a sound 
 OPEN_GAIN = 0.25  # per unit of opening: open as far as the neighbourhood allows
 MOVE_COST = 0.25  # per unit moved from the command
 GRAD_EPS = 1e-6
+# Straddling: object under both fingers at once is wider than the opening within the fingers' span.
+# CONVENTIONS' 6% allows it, but the hand, open to its width, cannot come down round it: on rgb_train
+# every sound pose that failed in native trials had object under both fingers (36 of 36; each landed
+# on the object in the descent, the object 0.1-0.8 past each face on the true shape), poses with one
+# finger over the object held (11 of 11: the hand pushes it aside), poses with both held 47 of 83, by
+# contact softness (MJX disagreed with native on 8 of them). So the lesser of the two fingers'
+# darkness costs STRADDLE_COST a square: the fit prefers a pose that leaves one finger clear. A cost,
+# not a veto: the 1 cm retina reads slivers of a few millimetres poorly, and a veto (tried: both
+# fingers 0.125 deep) declined 5 sound rgb_train objects for 2 more held. docs/measurements.md.
+STRADDLE_COST = 100.0  # per square of object under the less covered finger (100 and 400 chose alike)
 # The averaged command turned about its slot centre, radians, in the order tried: the averaged angle of
 # cells 45 degrees apart lies up to ~25 degrees off a tight part's axis (docs/measurements.md).
 TURNS = tuple(math.radians(d) for d in (0, -8, 8, -16, 16, -24, 24))
@@ -190,7 +202,8 @@ def poses(dark, unseen, hand, xp=jnp):
     ``PALM_FRAC``, the fingers and the palm together reach at most ``tectum.hand.UNSEEN_TOL`` squares
     onto unseen ones (what the retina does not show is unknown, not empty: CONVENTIONS.md), and the
     slot holds object on ``SLOT_FRAC`` of its area, its inner half on ``INNER_FRAC`` (unseen squares
-    hold no object)."""
+    hold no object). Object under both fingers at once (wider than the opening within the fingers'
+    span, where the hand cannot come down round it) costs ``STRADDLE_COST`` a square of the lesser."""
     l, fw, w_max = hand.finger_length, hand.finger_width, hand.max_opening
     ds, dt, ws = pose_grid(w_max)
     _, _, row, col = frame(float(w_max), float(l), float(fw))
@@ -223,7 +236,7 @@ def poses(dark, unseen, hand, xp=jnp):
               & (palm <= PALM_FRAC * fw * (w + 2 * fw)) & (unseen_parts <= UNSEEN_TOL)
               & (slot >= SLOT_FRAC * l * w) & (inner >= INNER_FRAC * l / 2 * w))
         score = (inner + slot - MARGIN_COST * margin - BRUSH_COST * (left + right + palm + unseen_parts)
-                 + OPEN_GAIN * w - MOVE_COST * move)
+                 + OPEN_GAIN * w - MOVE_COST * move - STRADDLE_COST * xp.minimum(left, right))
         scores.append(xp.where(ok, score, -xp.inf))
     return xp.stack(scores)
 

@@ -108,3 +108,36 @@ def test_footprint_veto_serial_equals_parallel():
     par = tectum.reflex(rs, cfg)
     ok = [agree(tectum.GraspCommand(*(np.asarray(v)[k] for v in par)), serial.reflex(rs[k], cfg)) for k in range(len(rs))]
     assert np.mean(ok) >= 11 / 12, ok
+
+
+def test_object_under_both_fingers_costs_what_the_frame_image_says(monkeypatch):
+    """``fit.poses`` charges ``STRADDLE_COST`` a square of the lesser of the two fingers' darkness,
+    summed here sample by sample from the frame image (oracle), so the winner leaves a finger clear
+    where a sound pose does. A 3-wide bar with ears 5.4 across at s in [3, 3.5): the 5-wide hand
+    centred on it has both fingers over the ears (CONVENTIONS' 6% allows it; in physics the hand
+    lands on them); shifted a quarter square aside, one finger only."""
+    from tectum.hand import HAND
+
+    l, fw, w_max = HAND.finger_length, HAND.finger_width, HAND.max_opening
+    s, t, _, _ = fit.frame(float(w_max), float(l), float(fw))
+    S, T = np.meshgrid(s, t, indexing="ij")
+    dark = (((np.abs(T) <= 1.5) & (S >= 0.5)) | ((np.abs(T) <= 2.7) & (S >= 3.0) & (S < 3.5))).astype(np.float32)
+    unseen = np.zeros_like(dark)
+    with_cost, cost = fit.poses(dark, unseen, HAND, xp=np), fit.STRADDLE_COST
+    monkeypatch.setattr(fit, "STRADDLE_COST", 0.0)
+    without = fit.poses(dark, unseen, HAND, xp=np)
+    ds, dt, ws = fit.pose_grid(w_max)
+    h2 = (1.0 / fit.SAMPLES) ** 2
+    lesser = np.zeros(without.shape)
+    for a, w in enumerate(ws):
+        for i, d_s in enumerate(ds):
+            for k, d_t in enumerate(dt):
+                along = (S >= d_s) & (S < d_s + l)
+                left = dark[along & (T >= d_t + w / 2) & (T < d_t + w / 2 + fw)].sum() * h2
+                right = dark[along & (T >= d_t - w / 2 - fw) & (T < d_t - w / 2)].sum() * h2
+                lesser[a, i, k] = min(left, right)
+    sound = np.isfinite(without)
+    assert np.any(sound & (lesser > 0.05)) and np.any(sound & (lesser == 0))  # exercised both ways
+    np.testing.assert_allclose((without - with_cost)[sound], cost * lesser[sound], atol=1e-3)
+    assert lesser.reshape(-1)[np.argmax(with_cost.reshape(-1))] == 0
+    assert lesser.reshape(-1)[np.argmax(without.reshape(-1))] > 0.05  # without the cost: both fingers on it
