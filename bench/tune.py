@@ -6,7 +6,7 @@ strategy in JAX, scored beside the hand-set gains on the validation splits.
 
 Gains: ``inhibition``, ``temperature``, ``bias_turn``, ``bias_reach`` (``ReflexConfig``'s traced
 fields that change the command once ``tectum.fit`` sets the width), searched in log space around the
-hand-set values. Fitness: the share of training objects (``urdf_train`` and ``rgb_train``, the first
+hand-set values, the reflex as the package defaults it (``tectum.fit`` on). Fitness: the share of training objects (``urdf_train`` and ``rgb_train``, the first
 ``--n-train`` of each in ``sim.objects``' seeded order) on which the reflex's command is sound on the
 true shape (``sim.objects.sound_on_shape``, CONVENTIONS.md's reading), minus a small cost on the
 distance from the hand-set gains (ties go to the hand-set values). The strategy: antithetic Gaussian
@@ -18,7 +18,8 @@ Validation: the hand-set and the tuned gains on ``urdf_val`` and ``rgb_val`` (ne
 search); the JSON says which wins there. The package defaults change only where the tuned values win
 on validation (by hand, after reading this file's output: nothing here edits the defaults), and only
 where the validation objects in physics (``val_held``, native trials) and the drawn families
-(``families_sound_retina``, issue 8: >= 99%) do not lose by it.
+(``families_sound``, on their true polygons; issue 8: >= 99%) do not lose by it. The reflex is the
+package's default (the fit on).
 Why no optax: the command is an argmax over the fit's pose grid, so a gradient through the soft sheets
 does not reach the soundness of the command; a differentiable surrogate is future work.
 """
@@ -69,20 +70,20 @@ def change_defaults(scores) -> bool:
     shape) and lose nowhere else that is scored: not in physics on validation, not on any drawn family."""
     h, t = scores["hand_set"], scores["tuned"]
     return bool(t["val_sound"] > h["val_sound"] and t["val_held"] >= h["val_held"]
-                and all(t["families_sound_retina"][f] >= v for f, v in h["families_sound_retina"].items()))
+                and all(t["families_sound"][f] >= v for f, v in h["families_sound"].items()))
 
 
 def _families(config, n, seed):
     """Share of ``n`` scenes of each drawn family (``sim.scenes``) whose command is valid and sound on
-    the retina (``tectum.hand.sound``)."""
-    from tectum.hand import sound
+    the scene's true polygons (``sim.objects.sound_on_scenes``, CONVENTIONS.md's reading: the fit
+    places fingers inside partly covered boundary squares, which the retina's squares would charge)."""
     from tectum.sim import scenes
 
     out = {}
     for f in scenes.FAMILIES:
-        r = jnp.asarray(np.stack([s.retina for s in scenes.generate(f, n, seed=seed + 3)]).astype(np.float32))
-        cmd = reflex(r, config)
-        out[f] = float(np.mean(np.asarray(jax.vmap(sound)(r, cmd)) & np.asarray(cmd.valid)))
+        sc = scenes.generate(f, n, seed=seed + 3)
+        cmd = jax.tree_util.tree_map(np.asarray, reflex(jnp.asarray(np.stack([s.retina for s in sc]).astype(np.float32)), config))
+        out[f] = float(np.mean(so.sound_on_scenes(sc, cmd, config.hand)))
     return out
 
 
@@ -146,11 +147,11 @@ def main(argv=None):
     }
     result["tuned_wins_on_validation"] = result["scores"]["tuned"]["val_sound"] > result["scores"]["hand_set"]["val_sound"]
     # what the defaults answer to beyond the fitness: physics on the validation objects (native trials,
-    # true heights and masses) and the drawn families' retina soundness (issue 8: they stay >= 99%)
+    # true heights and masses) and the drawn families' soundness on their polygons (issue 8: >= 99%)
     for name, cfg in (("hand_set", base), ("tuned", tuned)):
         cmd = jax.tree_util.tree_map(np.asarray, reflex(r_val, cfg))
         result["scores"][name]["val_held"] = float(np.mean(so.grasp_trials(val, cmd).success))
-        result["scores"][name]["families_sound_retina"] = _families(cfg, a.n_family, a.seed)
+        result["scores"][name]["families_sound"] = _families(cfg, a.n_family, a.seed)
     result["elapsed_s"] = time.perf_counter() - t0
     result["change_defaults"] = change_defaults(result["scores"])
     result["elapsed_s"] = time.perf_counter() - t0
