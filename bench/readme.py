@@ -1,7 +1,7 @@
 """Write the README's results tables from the benchmarks' JSON (``python -m bench.readme``).
 
-Reads ``bench/results/{reflex,trials,success}_{cpu,gpu}.json`` where present (write them with each
-program's ``--json``) and replaces the text between ``<!-- results:begin -->`` and
+Reads ``bench/results/{reflex,trials,success}_{cpu,gpu}.json`` and ``real_<split>[_fit].json`` where
+present (write them with each program's ``--json``) and replaces the text between ``<!-- results:begin -->`` and
 ``<!-- results:end -->`` in README.md. Every figure names the machine or card it came from.
 """
 from __future__ import annotations
@@ -75,24 +75,49 @@ def success_table(r):
     return "\n".join(rows)
 
 
+def real_runs():
+    """Per split (urdf_train, urdf_val, rgb_train, rgb_val) where either exists: ``(reflex run, baselines
+    run)``. The reflex's run is ``real_<split>_fit.json`` (the reflex as it ships, ``bench.real``'s
+    default) where present, else ``real_<split>.json``; the baselines come from ``real_<split>.json``
+    (``bench.real --methods ...``), whose reflex rows (``fit=False`` before the fit was the default) are
+    not shown when a fit run exists."""
+    out = []
+    for k in ("urdf_train", "urdf_val", "rgb_train", "rgb_val"):
+        fit, base = _load(f"real_{k}_fit.json"), _load(f"real_{k}.json")
+        if fit or base:
+            out.append((fit or base, base))
+    return out
+
+
 def real_table(runs):
-    """One row a ``bench.real`` split: how many objects the exhaustive search on the true shape finds
-    graspable, then each method's sound / held shares on those, and issue 8's reflex numbers."""
-    methods = runs[0]["methods"]
-    rows = ["| split (objects, graspable) | exhaustive pose held | " + " | ".join(f"{m} (sound / held)" for m in methods)
-            + " | reflex: rest declined or failing | withheld would hold | issued fails |",
-            "|---" * (len(methods) + 5) + "|"]
-    for r in runs:
-        s = r["summary"]
-        rate = lambda d: _fmt(d["rate"], 2) if d["rate"] is not None else "-"
-        cells = [f"{rate(s['methods'][m]['graspable_sound'])} / {rate(s['methods'][m]['graspable_held'])}" for m in methods]
-        c = s["calibration"]
-        rows.append(f"| {r['split']} ({s['n']}, {s['graspable']}) | {rate(s['exhaustive_on_shape_held_given_graspable'])} | "
-                    + " | ".join(cells) + f" | {rate(s['methods']['reflex']['ungraspable_declined_or_failing'])} | "
+    """One row a ``bench.real`` split (``real_runs``): how many objects the exhaustive search on the
+    true shape finds graspable and how often its best pose holds (from the reflex's run), the reflex's
+    sound / held shares on those and issue 8's reflex numbers, then each baseline's sound / held."""
+    baselines = []
+    for _, base in runs:
+        for m in (base or {}).get("methods", []):
+            if m != "reflex" and m not in baselines:
+                baselines.append(m)
+    rate = lambda d: _fmt(d["rate"], 2) if d["rate"] is not None else "-"
+    rows = ["| split (objects, graspable) | exhaustive pose held | reflex (sound / held) | reflex: rest declined or "
+            "failing | withheld would hold | issued fails | " + " | ".join(f"{m} (sound / held)" for m in baselines) + " |",
+            "|---" * (len(baselines) + 6) + "|"]
+    for run, base in runs:
+        s = run["summary"]
+        rf, c = s["methods"]["reflex"], s["calibration"]
+        cells = []
+        for m in baselines:
+            b = (base or {}).get("summary", {}).get("methods", {}).get(m)
+            cells.append(f"{rate(b['graspable_sound'])} / {rate(b['graspable_held'])}" if b else "-")
+        rows.append(f"| {run['split']} ({s['n']}, {s['graspable']}) | {rate(s['exhaustive_on_shape_held_given_graspable'])} | "
+                    f"{rate(rf['graspable_sound'])} / {rate(rf['graspable_held'])} | {rate(rf['ungraspable_declined_or_failing'])} | "
                     f"{c['withheld_would_hold']['count']}/{c['withheld_would_hold']['of']} | "
-                    f"{c['issued_fails']['count']}/{c['issued_fails']['of']} |")
-    rows += ["", f"{_where(runs[0])}, native MuJoCo trials with each object's height and mass, "
-             f"{runs[0]['cell_cm']} cm a square."]
+                    f"{c['issued_fails']['count']}/{c['issued_fails']['of']} | " + " | ".join(cells) + " |")
+    first = runs[0][0]
+    cfgs = sorted({r.get("reflex_config", "?") for r, _ in runs})
+    rows += ["", f"{_where(first)}, native MuJoCo trials with each object's height and mass, {first['cell_cm']} cm a "
+             f"square, seed {first['seed']}; reflex: {', '.join(cfgs)} (`real_<split>_fit.json`); baselines from "
+             "`real_<split>.json` (trials before `sim.world.feet`'s fix; '-': not run on that split)."]
     return "\n".join(rows)
 
 
@@ -105,7 +130,7 @@ def render() -> str:
     trials = [r for r in (_load("trials_cpu.json"), _load("trials_gpu.json")) if r]
     if trials:
         parts += ["", "**Grasp trials** (`python -m bench.trials`)", "", trials_table(trials)]
-    real = [r for r in (_load(f"real_{k}.json") for k in ("urdf_train", "urdf_val", "rgb_train", "rgb_val")) if r]
+    real = real_runs()
     if real:
         parts += ["", "**Real objects** (`python -m bench.real`): of the objects the exhaustive search on the true "
                   "shape can grasp, the share each method grasps soundly (true shape) / holds in physics", "",
