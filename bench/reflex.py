@@ -221,17 +221,24 @@ def main(argv=None) -> dict:
         result["scenes_per_s"][str(bsz)] = bsz / t
         result["repeats"][str(bsz)] = reps
         result["lane_chunk"][str(bsz)] = lane_chunk(bsz, pool.shape[1:], backend)
-        if not args.no_height and args.devices != "all" and (not args.tiny or bsz == batches[-1]):
+        if (not args.no_height and args.devices != "all" and (not args.tiny or bsz == batches[-1])
+                and "height_out_of_memory" not in result):
             xh = _device_batch(jax, heights_pool, bsz)
-            t0 = time.perf_counter()
-            compiled_h = run_height.lower(xh).compile()
-            result["height_compile_s"][str(bsz)] = time.perf_counter() - t0
-            call_h = lambda: jax.block_until_ready(compiled_h(xh))
-            call_h()
-            td, th, n_pairs = _paired(call, call_h, min_rep, min_s)
-            result["height_scenes_per_s"][str(bsz)] = bsz / th
-            result["height_cost_ratio"][str(bsz)] = th / td
-            result["height_paired_calls"][str(bsz)] = n_pairs
+            try:
+                t0 = time.perf_counter()
+                compiled_h = run_height.lower(xh).compile()
+                result["height_compile_s"][str(bsz)] = time.perf_counter() - t0
+                call_h = lambda: jax.block_until_ready(compiled_h(xh))
+                call_h()
+                td, th, n_pairs = _paired(call, call_h, min_rep, min_s)
+                result["height_scenes_per_s"][str(bsz)] = bsz / th
+                result["height_cost_ratio"][str(bsz)] = th / td
+                result["height_paired_calls"][str(bsz)] = n_pairs
+            except jax.errors.JaxRuntimeError as err:  # the device's memory: record it, keep the run
+                if "RESOURCE_EXHAUSTED" not in str(err):
+                    raise
+                result["height_out_of_memory"] = {"batch": bsz, "error": str(err).splitlines()[0][:300]}
+                print(f"height reflex out of memory at batch {bsz}: larger batches skipped for it")
             del xh
         del x
         save()

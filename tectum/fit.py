@@ -253,12 +253,13 @@ def fit(picture: jax.Array, command, config):
     return x, y, jnp.asarray(ws, jnp.float32)[wi], jnp.isfinite(scores.reshape(-1)[best])
 
 
-def turned(command, turn: float, finger_length: float, xp=jnp):
-    """``command`` with its angle turned by ``turn`` radians (a Python float) about its slot centre
+def turned(command, turn, finger_length: float, xp=jnp):
+    """``command`` with its angle turned by ``turn`` radians (a Python float, or a traced scalar under
+    ``jax.numpy``) about its slot centre
     (``finger_length / 2`` ahead of the palm: the hand turns about the part it holds, not about its
     palm), the angle wrapped to [-pi, pi] (unchanged for ``turn == 0``); ``xp``: ``jax.numpy`` or
     ``numpy``."""
-    if turn == 0:
+    if isinstance(turn, (int, float)) and turn == 0:
         return command
     half = finger_length / 2
     theta = command.theta + turn
@@ -333,10 +334,11 @@ def choose(averaged, best, others, retina, config, seen=None, test=None):
     each orientation's winning region's command, leaves ``[n_orient, *lanes]``, strongest first
     (``regional``); ``retina``, ``seen``: ``[H, W, *lanes]`` (at most one lane axis).
 
-    Each candidate after the first is fitted only where some lane still lacks a sound pose (a
-    ``lax.cond`` on the whole pass of lanes: on the drawn families the averaged command almost always
-    fits, and the pass skips the rest; under ``vmap`` both branches run, with the same result); the
-    regional commands are computed likewise only where a lane still needs them.
+    The candidates are one ``lax.scan`` (one fit in the program, not one a
+    candidate); each is fitted only where some lane still lacks a sound pose (a ``lax.cond`` on the
+    whole pass of lanes: on the drawn families the averaged command almost always fits, and the pass
+    skips the rest; under ``vmap`` both branches run, with the same result); the regional commands are
+    computed likewise only where a lane still needs them.
 
     With ``config.fit`` off, or with a ``test`` of its own (the height reflex's), the bare command meets
     the footprint veto instead: the averaged command if ``test`` (default ``tectum.hand.clear``) passes
@@ -352,30 +354,35 @@ def choose(averaged, best, others, retina, config, seen=None, test=None):
     if seen is None:
         seen = jnp.ones(retina.shape, bool)
     pictures = sub_square(retina, seen) if retina.ndim == 2 else jax.vmap(sub_square, in_axes=(2, 2))(retina, seen)
-    done = []  # the lanes with a sound pose so far, as the regional candidates are reached
+    # All candidates in one scan (the fit compiled once for all of them, not once a candidate): step
+    # i < n_turn tries the averaged command turned by TURNS[i] (TURNS[0] = 0: the averaged command
+    # itself), step n_turn + r the r-th region's command, computed at step n_turn only where some lane
+    # still needs it.
+    turns = jnp.asarray(TURNS, jnp.float32)
+    n_turn = len(TURNS)
+    shape = jax.eval_shape(others)
+    n_reg = shape.x.shape[0]
+    # zeros shaped from a lane input, not constants: under shard_map the carry and both branches of
+    # a cond must vary over the same mesh axes (tests/test_sharding.py, tests/test_distributed.py)
+    lane_zeros = lambda s: jnp.broadcast_to(jnp.zeros_like(averaged.x, s.dtype), s.shape)
+    regs = jax.tree_util.tree_map(lane_zeros, shape)
+    out, ok = averaged, jnp.zeros_like(averaged.valid)
 
-    def regional_list():
-        shape = jax.eval_shape(others)
-        # zeros shaped from a lane input, not constants: under shard_map both branches must vary
-        # over the same mesh axes (tests/test_sharding.py, tests/test_distributed.py)
-        none = lambda: jax.tree_util.tree_map(
-            lambda s: jnp.broadcast_to(jnp.zeros_like(averaged.x, s.dtype), s.shape), shape)
-        cmds = jax.lax.cond(jnp.any(~done[-1] & averaged.valid), others, none)
-        return [jax.tree_util.tree_map(lambda v: v[r], cmds) for r in range(shape.x.shape[0])]
-
-    tried = candidates(averaged, regional_list, config.finger_length)
-    first = next(tried)
-    x, y, width, ok = _fit_lanes(pictures, first, config)
-    ok = ok & first.valid
-    out = first._replace(x=x, y=y, width=width)
-    done.append(ok)
-    for cand in tried:
+    def step(carry, i):
+        out, ok, regs = carry
+        regs = jax.lax.cond((i == n_turn) & jnp.any(~ok & averaged.valid), lambda r: others(), lambda r: r, regs)
+        by_turn = jax.tree_util.tree_map(  # exactly the averaged command at step 0
+            lambda a, b: jnp.where(i == 0, a, b), averaged,
+            turned(averaged, turns[jnp.minimum(i, n_turn - 1)], config.finger_length))
+        by_region = jax.tree_util.tree_map(lambda v: v[jnp.clip(i - n_turn, 0, n_reg - 1)], regs)
+        cand = jax.tree_util.tree_map(lambda a, b: jnp.where(i < n_turn, a, b), by_turn, by_region)
         need = ~ok & cand.valid
         x, y, width, ok_c = jax.lax.cond(
-            jnp.any(need), lambda c=cand: _fit_lanes(pictures, c, config),
-            lambda c=cand: (c.x, c.y, c.width, jnp.zeros_like(ok)))
+            jnp.any(need), lambda c: _fit_lanes(pictures, c, config),
+            lambda c: (c.x, c.y, c.width, jnp.zeros_like(ok)), cand)
         take = need & ok_c
         out = jax.tree_util.tree_map(lambda a, b: jnp.where(take, b, a), out, cand._replace(x=x, y=y, width=width))
-        ok = ok | take
-        done.append(ok)
+        return (out, ok | take, regs), None
+
+    (out, ok, _), _ = jax.lax.scan(step, (out, ok, regs), jnp.arange(n_turn + n_reg))
     return out._replace(valid=ok)
