@@ -137,7 +137,7 @@ def render() -> str:
                   real_table(real)]
     for name in sorted(n for n in os.listdir(RESULTS) if n.startswith("success_") and n.endswith(".json")) if os.path.isdir(RESULTS) else []:
         r = _load(name)
-        if r:
+        if r and r.get("compute"):  # the height reflex's runs (success_height_*) have a table of their own kind
             parts += ["", "**Grasp quality** (`python -m bench.success`): geometric soundness / trial success", "",
                       success_table(r)]
     return "\n".join(parts)

@@ -39,3 +39,33 @@ def test_calibration_counts():
     assert (clear["count"], clear["of"]) == (5, 7)
     assert sum(b["of"] for b in j["finger_cover_bins"]) == 9
     assert "| issued | 1 | 1 |" in real.calibration_markdown({"split": "rgb_train"}, rep)
+
+
+def test_readme_real_rows_take_the_reflex_from_the_fit_run(tmp_path, monkeypatch):
+    """bench.readme's real-object table: the reflex's numbers from ``real_<split>_fit.json`` where it
+    exists (the reflex as it ships), the baselines from ``real_<split>.json``; a split with only a fit
+    run still gets a row, its baselines '-'."""
+    import json
+
+    from bench import readme
+
+    def run(split, methods, sound, held, g=4):
+        rate = lambda k: {"rate": k / g, "count": k, "of": g}
+        per = {m: {"graspable_sound": rate(sound), "graspable_held": rate(held),
+                   "ungraspable_declined_or_failing": {"rate": 1.0, "count": 1, "of": 1}} for m in methods}
+        return {"split": split, "seed": 0, "cell_cm": 1.0, "methods": methods, "machine": {"platform": "cpu"},
+                "reflex_config": "fit" if methods == ["reflex"] else "veto (fit=False)",
+                "summary": {"n": g + 1, "graspable": g, "exhaustive_on_shape_held_given_graspable": rate(3),
+                            "methods": per, "calibration": {"withheld_would_hold": {"count": 0, "of": 1},
+                                                            "issued_fails": {"count": 1, "of": 3}}}}
+
+    for name, r in (("real_rgb_train.json", run("rgb_train", ["reflex", "exhaustive"], 1, 1)),
+                    ("real_rgb_train_fit.json", run("rgb_train", ["reflex"], 3, 2)),
+                    ("real_urdf_val_fit.json", run("urdf_val", ["reflex"], 4, 4))):
+        (tmp_path / name).write_text(json.dumps(r))
+    monkeypatch.setattr(readme, "RESULTS", str(tmp_path))
+    rows = [line for line in readme.real_table(readme.real_runs()).splitlines() if line.startswith("| ")]
+    assert "exhaustive (sound / held)" in rows[0]
+    urdf, rgb = rows[1], rows[2]
+    assert urdf.startswith("| urdf_val (5, 4) | 0.75 | 1 / 1 |") and urdf.endswith("| - |")
+    assert rgb.startswith("| rgb_train (5, 4) | 0.75 | 0.75 / 0.5 |") and rgb.endswith("| 0.25 / 0.25 |")
