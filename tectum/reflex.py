@@ -192,16 +192,20 @@ def over_lanes(program, arrays, config, lanes_per_sheet: int = 1):
 
     Batches above ``LANE_CHUNK / lanes_per_sheet`` run chunk by chunk (``lax.map``, one compiled chunk
     program): a chunk's maps stay in cache, where a whole batch's [H, W, N] maps are streamed from
-    memory by every stage (docs/measurements.md). A GPU wants the whole batch at once: no chunking off
-    the CPU. ``lanes_per_sheet``: lanes the program makes of each sheet (the height reflex: one per
-    height slice), so that a chunk holds as many lanes as the darkness reflex's. Padding sheets are
-    zeros (an empty, unseen retina: not valid)."""
-    chunk = LANE_CHUNK.get(jax.default_backend())
-    chunk = None if chunk is None else max(1, chunk // lanes_per_sheet)
+    memory by every stage (docs/measurements.md). A GPU wants the whole batch at once, up to what its
+    memory holds: a pass of at most ``LANE_CELLS`` lane cells (``lane_chunk``; without it the height
+    reflex asked an H200 for 82 GiB at 65,536 maps). ``lanes_per_sheet``: lanes the program makes of
+    each sheet (the height reflex: one per height slice), so that a chunk holds as many lanes as the
+    darkness reflex's. Padding sheets are zeros (an empty, unseen retina: not valid)."""
     batch = arrays[0].shape[:-2]
     flat = [a.reshape((-1,) + a.shape[-2:]) for a in arrays]
     n, (h, w) = flat[0].shape[0], flat[0].shape[1:]
-    if chunk is None or n <= chunk:
+    backend = jax.default_backend()
+    if backend in LANE_CHUNK:
+        chunk = max(1, LANE_CHUNK[backend] // lanes_per_sheet)
+    else:
+        chunk = lane_chunk(n, (h * lanes_per_sheet, w), backend)
+    if n <= chunk:
         out = program(*(jnp.moveaxis(f, 0, -1) for f in flat), config)
     else:
         m = -(-n // chunk)
