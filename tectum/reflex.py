@@ -277,7 +277,12 @@ def reflex(retina: jax.Array, config: ReflexConfig = ReflexConfig(), seen=None) 
       ValueError, TypeError: at trace time, for a retina of the wrong rank or dtype.
     """
     retina = check_retina(retina)
-    return batched_reflex(retina, config, check_seen(seen, retina))
+    seen = check_seen(seen, retina)
+    # one program for every batch shape of the same size ((H, W) and (1, H, W) alike): the batch is
+    # flattened before the jitted program, not inside it
+    batch, flat = retina.shape[:-2], (-1,) + retina.shape[-2:]
+    out = batched_reflex(retina.reshape(flat), config, seen.reshape(flat))
+    return jax.tree_util.tree_map(lambda v: v.reshape(batch), out)
 
 
 def sheets(retina: jax.Array, config: ReflexConfig = ReflexConfig(), seen=None) -> Sheets:

@@ -147,9 +147,10 @@ def test_batch_equals_single_scenes_and_jit_equals_no_jit():
     rs = np.stack([paper.retina(n) for n in paper.SCENES])
     batch = tectum.reflex(rs.reshape(3, 1, 50, 50))
     assert batch.x.shape == (3, 1)
-    with jax.disable_jit():
-        eager = [tectum.reflex(r) for r in rs]
-    for i, e in enumerate(eager):
+    singles = [tectum.reflex(r) for r in rs]
+    with jax.disable_jit():  # op by op (slow: one scene stands for the rest)
+        singles[0] = tectum.reflex(rs[0])
+    for i, e in enumerate(singles):
         b = _one(batch, (i, 0))
         for f in ("x", "y", "width", "strength"):
             assert float(getattr(b, f)) == pytest.approx(float(getattr(e, f)), abs=POS_TOL)
