@@ -625,9 +625,12 @@ SEARCH_ANGLES = 72  # approach directions, every 5 degrees
 SEARCH_WIDTHS = tuple(0.5 * k for k in range(1, 11))  # 0.5 to 5 squares
 
 
+STRADDLE_TOL = 0.01  # squares of object past the reach, under each finger, that make a pose straddle
+
+
 def exhaustive_on_shape(obj, retina_shape=None, max_opening: float = 5.0, finger_length: float = 5.0,
                         finger_width: float = 1.0, angles: int = SEARCH_ANGLES, step: float = SEARCH_STEP,
-                        widths: Sequence[float] = SEARCH_WIDTHS) -> ShapeSearch:
+                        widths: Sequence[float] = SEARCH_WIDTHS, straddle: float | None = None) -> ShapeSearch:
     """Every pose of a grid judged by ``sound_on_shape``'s rule, exactly: for each of ``angles``
     directions the shape is turned into the hand's frame (``s`` along the fingers, ``t`` across) and
     rasterised exactly on a ``step`` grid; palm positions on that grid and ``widths`` (multiples of
@@ -635,6 +638,12 @@ def exhaustive_on_shape(obj, retina_shape=None, max_opening: float = 5.0, finger
     object area. The best sound pose maximises ``inner + slot / 2 - 20 (left + right + palm) - 2 margin``
     (``margin``: object within ``2 step`` of a finger's inner face or the palm, inside the slot): deep,
     clear of the fingers, centred.
+
+    ``straddle`` (squares, a multiple of ``step``): leave out the sound poses over which the object
+    reaches more than ``straddle`` past both fingers' inner faces (over ``STRADDLE_TOL`` squares under
+    each): an object wider than the opening within the fingers' span, which CONVENTIONS.md's 6% admits
+    and which the hand, open to its width, lands on in physics (docs/measurements.md, "Object under
+    both fingers"). None (default): CONVENTIONS.md's reading alone.
 
     Returns:
       ``ShapeSearch``.
@@ -650,6 +659,8 @@ def exhaustive_on_shape(obj, retina_shape=None, max_opening: float = 5.0, finger
             raise ValueError(f"hand sizes and half widths must be multiples of step {step}, got {v}")
     if max(widths) > max_opening + 1e-9:
         raise ValueError("widths must not exceed max_opening")
+    if straddle is not None and not (0 <= straddle < fw and abs(straddle / step - round(straddle / step)) < 1e-9):
+        raise ValueError(f"straddle is a multiple of step {step} in [0, finger_width), got {straddle}")
     q = lambda v: int(round(v / step))
     L, FW, MARGIN = q(l), q(fw), 2
     wmax = q(max(widths) / 2)
@@ -679,6 +690,9 @@ def exhaustive_on_shape(obj, retina_shape=None, max_opening: float = 5.0, finger
                 x, y = (sp + ds) * c - (tp + dt) * sn, (sp + ds) * sn + (tp + dt) * c
                 inside &= (x >= 0) & (x <= w) & (y >= 0) & (y <= h)
             ok = _verdict(slot, inner, left, right, palm, inside, width, l, fw)
+            if straddle is not None:
+                r = q(straddle)
+                ok &= ~((box(0, L, hw + r, hw + FW) > STRADDLE_TOL) & (box(0, L, -hw - FW, -hw - r) > STRADDLE_TOL))
             n_sound += int(ok.sum())
             if not ok.any():
                 continue

@@ -174,6 +174,33 @@ def test_exhaustive_on_shape_counts_match_a_direct_count():
     assert direct > 0 and s.n_sound == direct
 
 
+def test_exhaustive_on_shape_leaves_out_straddling_poses_as_shapely_measures_them():
+    """``straddle``: the search leaves out the sound poses over which the object reaches past both
+    fingers' inner faces (measured here with shapely);
+    a bar 4.4 wide with a collar 5.8 across near one end: a palm at that end takes the collar under
+    both fingers (0.2 squares each, sound by CONVENTIONS' 6%), a palm at the other end does not."""
+    from tectum.hand import parts, rect_polygon
+
+    shape = shapely.union_all([_rect(25, 25, 12, 4.4), _rect(20.75, 25, 0.5, 5.8)])
+    angles, step, widths = 8, 0.25, (4.5, 5.0)
+    plain = so.exhaustive_on_shape(shape, (50, 50), angles=angles, step=step, widths=widths)
+    clear = so.exhaustive_on_shape(shape, (50, 50), angles=angles, step=step, widths=widths, straddle=0.25)
+    assert plain.sound and clear.sound and 0 < clear.n_sound < plain.n_sound
+
+    def straddles(cmd, reach=0.25):
+        x, y, th, w = cmd
+        p = parts(w, 5.0, 1.0)
+        deep = [shapely.Polygon(rect_polygon(th, (x, y), (0.0, 5.0, w / 2 + reach, w / 2 + 1.0))),
+                shapely.Polygon(rect_polygon(th, (x, y), (0.0, 5.0, -w / 2 - 1.0, -w / 2 - reach)))]
+        assert p["left"][2] == w / 2  # the left finger's inner face, as the deep strip assumes
+        return all(d.intersection(shape).area > so.STRADDLE_TOL for d in deep)
+
+    assert straddles([19.0, 25.0, 0.0, 5.0]) and so.sound_on_shape(shape, [[19.0, 25.0, 0.0, 5.0]], (50, 50)).sound[0]
+    assert not straddles(clear.command) and so.sound_on_shape(shape, clear.command[None], (50, 50)).sound[0]
+    with pytest.raises(ValueError, match="straddle"):
+        so.exhaustive_on_shape(shape, (50, 50), angles=angles, step=step, widths=widths, straddle=0.1)
+
+
 # --- trials ---------------------------------------------------------------------------------------------------
 
 @pytest.mark.slow
