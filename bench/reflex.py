@@ -290,7 +290,8 @@ def main(argv=None) -> dict:
     params = ggcnn.init(jax.random.PRNGKey(0))
     result["sizes"] = {}
     for size in sizes:
-        b = args.size_batch or (32 if on_cpu else min(16384, lane_chunk(2 ** 40, (size, size), backend)))
+        b = args.size_batch or (batches[-1] if args.tiny else 32 if on_cpu
+                                else min(16384, lane_chunk(2 ** 40, (size, size), backend)))
         row = {"batch": b, "peer_forms": list(forms)}
         canv = jax.device_put(jnp.asarray(tiled(pool, size, min(b, 64), seed=size)))
         x = _device_batch(jax, canv, b)
