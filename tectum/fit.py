@@ -49,8 +49,9 @@ the seen mask as a fourth channel, the fingers and the palm together may reach a
 Candidates (``candidates``, ``choose``): the averaged command first; where it has no sound pose, it
 turned by each of ``TURNS[1:]`` about its slot centre, then each orientation's winning region's command
 (``regional``: when negative information vetoes the chosen region, the next regions of the selection
-answer, strongest first). The later candidates are fitted only where a lane of the pass still needs
-them. Measurements: docs/measurements.md, bench/results/real_failure_modes.md.
+answer, strongest first), then those turned by each of ``REGION_TURNS``. The later candidates are
+fitted only where a lane of the pass still needs them. Measurements: docs/measurements.md,
+bench/results/real_failure_modes.md.
 
 Offset of a half-plane edge: for a unit square and unit normal ``n``, ``a = max(|n_x|, |n_y|)``,
 ``b = min``, the area beyond ``n . u > tau`` (``u`` from the square's centre) is
@@ -108,6 +109,11 @@ STRADDLE_COST = 100.0  # per square of object under the less covered finger (100
 # The averaged command turned about its slot centre, radians, in the order tried: the averaged angle of
 # cells 45 degrees apart lies up to ~25 degrees off a tight part's axis (docs/measurements.md).
 TURNS = tuple(math.radians(d) for d in (0, -8, 8, -16, 16, -24, 24))
+# Each region's command turned about its slot centre, radians, tried after every region's own command,
+# each turn over all regions strongest first: 4 of rgb_train's graspable objects whose sound poses lie
+# 4-20 degrees off a region's command were declined. -+8/16 found 2 of them, -+4..24 every 4 all 4,
+# these 6 all 4 with half the candidates (docs/measurements.md).
+REGION_TURNS = tuple(math.radians(d) for d in (-4, 4, -12, 12, -20, 20))
 
 
 def _on_grid(v: float) -> float:
@@ -334,11 +340,16 @@ def regional(c, slot_x, slot_y, held, config):
 def candidates(averaged, others, finger_length: float, xp=jnp):
     """The commands the fit tries, in order: the averaged command, it turned by each of ``TURNS[1:]``
     about its slot centre, then each of ``others()`` (each orientation's winning region's command,
-    strongest first: ``regional``), which is called only when the turned commands have been tried."""
+    strongest first: ``regional``), which is called only when the turned commands have been tried,
+    then, for each of ``REGION_TURNS`` in turn, each of them turned by it about its slot centre."""
     yield averaged
     for turn in TURNS[1:]:
         yield turned(averaged, turn, finger_length, xp)
-    yield from others()
+    regions = list(others())
+    yield from regions
+    for turn in REGION_TURNS:
+        for command in regions:
+            yield turned(command, turn, finger_length, xp)
 
 
 def choose(averaged, best, others, retina, config, seen=None, test=None):
@@ -369,12 +380,14 @@ def choose(averaged, best, others, retina, config, seen=None, test=None):
     pictures = sub_square(retina, seen) if retina.ndim == 2 else jax.vmap(sub_square, in_axes=(2, 2))(retina, seen)
     # All candidates in one scan (the fit compiled once for all of them, not once a candidate): step
     # i < n_turn tries the averaged command turned by TURNS[i] (TURNS[0] = 0: the averaged command
-    # itself), step n_turn + r the r-th region's command, computed at step n_turn only where some lane
-    # still needs it.
+    # itself), step n_turn + t n_reg + r the r-th region's command turned by (0,) + REGION_TURNS [t],
+    # the regions computed at step n_turn only where some lane still needs them.
     turns = jnp.asarray(TURNS, jnp.float32)
+    region_turns = jnp.asarray((0.0,) + REGION_TURNS, jnp.float32)
     n_turn = len(TURNS)
     shape = jax.eval_shape(others)
     n_reg = shape.x.shape[0]
+    n_steps = n_turn + n_reg * len(region_turns)
     # zeros shaped from a lane input, not constants: under shard_map the carry and both branches of
     # a cond must vary over the same mesh axes (tests/test_sharding.py, tests/test_distributed.py)
     lane_zeros = lambda s: jnp.broadcast_to(jnp.zeros_like(averaged.x, s.dtype), s.shape)
@@ -387,7 +400,10 @@ def choose(averaged, best, others, retina, config, seen=None, test=None):
         by_turn = jax.tree_util.tree_map(  # exactly the averaged command at step 0
             lambda a, b: jnp.where(i == 0, a, b), averaged,
             turned(averaged, turns[jnp.minimum(i, n_turn - 1)], config.finger_length))
-        by_region = jax.tree_util.tree_map(lambda v: v[jnp.clip(i - n_turn, 0, n_reg - 1)], regs)
+        r, t = jnp.maximum(i - n_turn, 0) % n_reg, jnp.maximum(i - n_turn, 0) // n_reg
+        region = jax.tree_util.tree_map(lambda v: v[r], regs)
+        by_region = jax.tree_util.tree_map(  # exactly the region's command while t == 0
+            lambda a, b: jnp.where(t == 0, a, b), region, turned(region, region_turns[t], config.finger_length))
         cand = jax.tree_util.tree_map(lambda a, b: jnp.where(i < n_turn, a, b), by_turn, by_region)
         need = ~ok & cand.valid
         x, y, width, ok_c = jax.lax.cond(
@@ -397,5 +413,5 @@ def choose(averaged, best, others, retina, config, seen=None, test=None):
         out = jax.tree_util.tree_map(lambda a, b: jnp.where(take, b, a), out, cand._replace(x=x, y=y, width=width))
         return (out, ok | take, regs), None
 
-    (out, ok, _), _ = jax.lax.scan(step, (out, ok, regs), jnp.arange(n_turn + n_reg))
+    (out, ok, _), _ = jax.lax.scan(step, (out, ok, regs), jnp.arange(n_steps))
     return out._replace(valid=ok)
