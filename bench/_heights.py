@@ -123,3 +123,84 @@ def targets(result):
         gain = result["stacked"]["height"]["success"] - result["stacked"]["darkness"]["success"]
         out["stacked_gain"], out["stacked_gain_ok"] = gain, bool(gain >= 0.30)
     return out
+
+
+# Agreement (issue 12): the height reflex against the darkness reflex on standing prisms, and against itself
+# fed a depth camera. "The same command": the tests' tolerances (tests/test_height.py, tests/test_camera.py).
+SAME_POS, SAME_ANG, SAME_WIDTH = 0.5, np.radians(3.0), 0.25
+
+
+def standing_prisms(n_per_family: int, seed: int):
+    """Scenes of prisms standing on the table, every object 4-10 cm tall (as tall as the fingers or
+    taller): ``n_per_family`` of each single graspable family of ``tectum.sim.scenes`` and of its two-
+    and three-object families, heights drawn per object. ``(bodies, retina)`` per scene."""
+    from tectum.sim import scenes
+    rng = np.random.default_rng(seed)
+    out = []
+    for fam in tuple(scenes.GRASPABLE) + ("two", "three"):
+        for sc in scenes.generate(fam, n_per_family, seed=seed):
+            out.append(([heights.Body(p, 0.0, rng.uniform(4.0, 10.0)) for p in sc.polygons], sc.retina))
+    return out
+
+
+def same_command(a, b, pos=SAME_POS, ang=SAME_ANG, width=SAME_WIDTH, z=None) -> np.ndarray:
+    """``[n]`` bool: the same validity, and the same (x, y, theta, width) (and ``z`` within ``z`` cm,
+    if given) where valid."""
+    ax, bx = (np.stack([np.asarray(getattr(c, f), np.float64) for f in ("x", "y", "theta", "width")], -1) for c in (a, b))
+    dth = (ax[:, 2] - bx[:, 2] + np.pi) % (2 * np.pi) - np.pi
+    close = (np.hypot(ax[:, 0] - bx[:, 0], ax[:, 1] - bx[:, 1]) < pos) & (np.abs(dth) < ang) & (np.abs(ax[:, 3] - bx[:, 3]) < width)
+    if z is not None:
+        close &= np.abs(np.asarray(a.z) - np.asarray(b.z)) < z
+    av, bv = np.asarray(a.valid), np.asarray(b.valid)
+    return (av == bv) & (close | ~av)
+
+
+def prism_agreement(n_per_family: int, seed: int) -> dict:
+    """The height reflex on the exact coverage (``heights.coverage``) and on the mean-height map, each
+    against the darkness reflex with the height reflex's veto (``fit=False``) and with the default fit."""
+    pairs = standing_prisms(n_per_family, seed)
+    retina = np.stack([r for _, r in pairs]).astype(np.float32)
+    cov = np.stack([heights.coverage(b) for b, _ in pairs])
+    hm = np.stack([heights.height_map(b) for b, _ in pairs])
+    cfg = th.HeightConfig()
+    dark = {"veto": tectum.reflex(retina, cfg.reflex.replace(fit=False)), "fit": tectum.reflex(retina)}
+    ours = {"coverage": th.reflex_coverage(cov, cfg), "height_map": tectum.reflex_height(hm, cfg)}
+    out = {"n": len(pairs), "seed": seed, "n_per_family": n_per_family}
+    for k, h in ours.items():
+        for d, c in dark.items():
+            same = same_command(c, h)
+            out[f"{k}_vs_darkness_{d}"] = {"same": int(same.sum()), "rate": float(same.mean()),
+                                          "misses": [int(i) for i in np.flatnonzero(~same)]}
+        low = np.abs(np.asarray(h.z) - cfg.levels[0]) < 1e-3
+        out[f"{k}_lowest_slice"] = float(low[np.asarray(h.valid)].mean())
+    return out
+
+
+def camera_agreement(n_per_family: int, seed: int, families=heights.SOUND_FAMILIES, camera=None) -> dict:
+    """The height reflex fed a noiseless depth camera (``tectum.sim.camera``) against itself fed the
+    exact scene, on ``n_per_family`` scenes of each family (seed ``seed``): coverage from the camera's
+    pixels against the bodies' exact coverage, and the camera's mean-height map against the exact
+    height map. "The same command": validity, and within 1 cm, 10 degrees and 0.5 cm of ``z`` where
+    valid (``tests/test_camera.py``); ``same_with_width`` also within 0.5 cm of width."""
+    from tectum.sim import camera as cam
+    camera = cam.Camera() if camera is None else camera
+    sc = [s for f in families for s in heights.generate_heights(f, n_per_family, seed=seed)]
+    t0 = time.perf_counter()
+    depth = [cam.depth_image(s.bodies, camera) for s in sc]
+    seconds = time.perf_counter() - t0
+    shape = sc[0].height.shape
+    inputs = {"coverage": (np.stack([heights.coverage(s.bodies, shape=shape) for s in sc]),
+                           np.stack([cam.coverage(d, camera, None, shape) for d in depth]), th.reflex_coverage),
+              "height_map": (np.stack([s.height for s in sc]),
+                             np.stack([cam.height_map(d, camera, shape) for d in depth]), tectum.reflex_height)}
+    out = {"n": len(sc), "seed": seed, "families": list(families), "render_seconds": seconds}
+    for k, (exact, seen, fn) in inputs.items():
+        e, g = fn(exact), fn(seen)
+        same = same_command(e, g, pos=1.0, ang=np.radians(10), width=np.inf, z=0.5)
+        snd = _sound(sc, g)
+        out[k] = {"same": int(same.sum()), "rate": float(same.mean()), "misses": [int(i) for i in np.flatnonzero(~same)],
+                  "same_with_width": int(same_command(e, g, pos=1.0, ang=np.radians(10), width=0.5, z=0.5).sum()),
+                  "same_decision": int(np.sum(np.asarray(e.valid) == np.asarray(g.valid))),
+                  "camera_valid": int(np.sum(g.valid)), "camera_sound": int(snd.sum()),
+                  "exact_sound": int(_sound(sc, e).sum())}
+    return out

@@ -34,10 +34,11 @@ import math
 import mujoco
 import numpy as np
 
-from . import world
+from . import scenes, world
 from .trials import TrialConfig
 
-__all__ = ["Camera", "depth_image", "back_project", "walls", "height_map", "observe", "STEEP"]
+__all__ = ["Camera", "depth_image", "back_project", "walls", "height_map", "coverage", "observe", "observe_coverage",
+           "STEEP"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -56,21 +57,44 @@ class Camera:
         return (self.size / 2) / math.tan(math.radians(self.fovy) / 2)
 
 
-def _model(bodies, cfg):
+def _trial_model(bodies, cfg):
     polys = [np.asarray(b.polygon, float) for b in bodies]
     levels = [(b.base, b.top) for b in bodies]
     cfg = cfg.replace(supports=max(cfg.supports, len(bodies) - 1))
-    return world.build(polys, cfg, None, levels)
-
-
-def depth_image(bodies, camera: Camera = Camera(), config: TrialConfig = TrialConfig()) -> np.ndarray:
-    """The depth image ``[size, size]`` (cm along the optical axis) of a scene's ``bodies``
-    (``tectum.sim.heights.Body``), noiseless."""
-    model = _model(bodies, config)
-    model.vis.global_.fovy = camera.fovy
-    model.vis.map.znear = 0.01
+    model = world.build(polys, cfg, None, levels)
     data = mujoco.MjData(model)
     data.qpos[:3] = [-10.0, -10.0, 5.0]  # the hand far out of sight
+    return model, data
+
+
+def _prism_model(bodies):
+    """The bodies as exact prisms: each convex piece of each polygon (``scenes.convex_pieces``) a mesh
+    of its base and top outlines, on the table plane."""
+    spec = mujoco.MjSpec()
+    spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0, 0, 0.05])
+    for i, b in enumerate(bodies):
+        for k, piece in enumerate(scenes.convex_pieces(b.polygon)):
+            ring = np.concatenate([np.c_[piece, np.full(len(piece), z)] for z in (b.base, b.top)]) * world.CM
+            spec.add_mesh(name=f"body{i}_{k}", uservert=ring.ravel().tolist())
+            spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname=f"body{i}_{k}")
+    model = spec.compile()
+    return model, mujoco.MjData(model)
+
+
+WORLDS = ("prisms", "trial")
+
+
+def depth_image(bodies, camera: Camera = Camera(), config: TrialConfig = TrialConfig(),
+                world_of: str = "prisms") -> np.ndarray:
+    """The depth image ``[size, size]`` (cm along the optical axis) of a scene's ``bodies``
+    (``tectum.sim.heights.Body``), noiseless. ``world_of``: ``"prisms"``, the bodies as they are
+    (exact prisms); ``"trial"``, as the trial world draws them (``sim.world``: a polygon as up to 8
+    boxes, 2-4% of area off on curved outlines and at a hexagon's corners)."""
+    if world_of not in WORLDS:
+        raise ValueError(f"world_of is one of {WORLDS}, got {world_of!r}")
+    model, data = _prism_model(bodies) if world_of == "prisms" else _trial_model(bodies, config)
+    model.vis.global_.fovy = camera.fovy
+    model.vis.map.znear = 0.01
     mujoco.mj_forward(model, data)
     cam = mujoco.MjvCamera()
     cam.type = mujoco.mjtCamera.mjCAMERA_FREE
@@ -122,6 +146,31 @@ def walls(x, y, z) -> np.ndarray:
         return steep(0) | steep(1)
 
 
+def _squares(depth, camera: Camera, shape, table_size: float):
+    """The pixels that count, resampled onto the grid: ``(cell, area, z)`` of every pixel seen, not on a
+    wall and inside the grid: its square's flat index, its footprint on the table plane ``(depth /
+    f)^2`` (cm^2: a surface nearer the camera has more, smaller pixels) and its height (cm)."""
+    x, y, z = back_project(depth, camera, table_size)
+    h, w = shape
+    ok = np.isfinite(x) & np.isfinite(y) & np.isfinite(z) & ~walls(x, y, z)
+    j = np.floor(x[ok] * w / table_size).astype(int)
+    i = np.floor(y[ok] * h / table_size).astype(int)
+    area = (np.asarray(depth, float)[ok] / camera.focal) ** 2
+    inside = (i >= 0) & (i < h) & (j >= 0) & (j < w)
+    return i[inside] * w + j[inside], area[inside], z[ok][inside]
+
+
+def _mean(cell, area, values, shape) -> np.ndarray:
+    """Area-weighted mean of ``values`` per square ``[H, W]``; NaN where no pixel counts."""
+    n = shape[0] * shape[1]
+    total = np.bincount(cell, weights=values * area, minlength=n)
+    seen_area = np.bincount(cell, weights=area, minlength=n)
+    out = np.full(n, np.nan)
+    seen = seen_area > 0
+    out[seen] = total[seen] / seen_area[seen]
+    return out.reshape(shape)
+
+
 def height_map(depth, camera: Camera = Camera(), shape=(50, 50), table_size: float = 50.0) -> np.ndarray:
     """The height map ``[H, W]`` (cm) from a depth image: back-projected, then each retina square's
     mean height over the area of it that the camera sees: each pixel weighs its footprint on the
@@ -131,28 +180,40 @@ def height_map(depth, camera: Camera = Camera(), shape=(50, 50), table_size: flo
     only a sliver of the top, the rest hidden, and then reads the top's height; calling squares seen
     on under half their area unknown instead agreed with the exact map no better: 43 against 44 of
     48 scenes, docs/measurements.md.)"""
-    x, y, z = back_project(depth, camera, table_size)
-    h, w = shape
-    ok = np.isfinite(x) & np.isfinite(y) & np.isfinite(z) & ~walls(x, y, z)
-    j = np.floor(x[ok] * w / table_size).astype(int)
-    i = np.floor(y[ok] * h / table_size).astype(int)
-    area = (np.asarray(depth, float)[ok] / camera.focal) ** 2
-    inside = (i >= 0) & (i < h) & (j >= 0) & (j < w)
-    cell = i[inside] * w + j[inside]
-    total = np.bincount(cell, weights=(z[ok] * area)[inside], minlength=h * w)
-    seen_area = np.bincount(cell, weights=area[inside], minlength=h * w)
-    out = np.full(h * w, np.nan)
-    seen = seen_area > 0
-    out[seen] = total[seen] / seen_area[seen]
-    return out.reshape(shape).astype(np.float32)
+    cell, area, z = _squares(depth, camera, shape, table_size)
+    return _mean(cell, area, z, shape).astype(np.float32)
 
 
-def observe(scene, camera: Camera = Camera(), rng=None, config: TrialConfig = TrialConfig()) -> np.ndarray:
-    """A ``tectum.sim.heights.HeightScene`` seen by ``camera``: its height map ``[H, W]`` (cm, NaN
-    unknown), with the camera's noise and dropout drawn from ``rng`` (default: a fixed seed)."""
+def coverage(depth, camera: Camera = Camera(), config=None, shape=(50, 50), table_size: float = 50.0) -> np.ndarray:
+    """``tectum.height.reflex_coverage``'s input from a depth image: ``[K, H, W]``, for each height of
+    ``tectum.height.coverage_levels(config)`` (default ``HeightConfig()``) the fraction of each
+    square's seen area (the pixels and weights of ``height_map``) whose height is above it. NaN where no
+    pixel sees the square. Pixels resolve what a square's mean height cannot: how much of it is above
+    each level where three levels meet, or where no square shows an object's top whole."""
+    from tectum.height import HeightConfig, coverage_levels
+
+    levels = coverage_levels(HeightConfig() if config is None else config)
+    cell, area, z = _squares(depth, camera, shape, table_size)
+    return np.stack([_mean(cell, area, (z > level).astype(float), shape) for level in levels]).astype(np.float32)
+
+
+def _depth(scene, camera: Camera, rng, config: TrialConfig) -> np.ndarray:
     depth = depth_image(scene.bodies, camera, config)
     if camera.sigma > 0 or camera.dropout > 0:
         rng = np.random.default_rng(0) if rng is None else rng
         depth = depth + rng.normal(0.0, camera.sigma, depth.shape)
         depth[rng.random(depth.shape) < camera.dropout] = np.nan
-    return height_map(depth, camera, scene.height.shape, config.table_size)
+    return depth
+
+
+def observe(scene, camera: Camera = Camera(), rng=None, config: TrialConfig = TrialConfig()) -> np.ndarray:
+    """A ``tectum.sim.heights.HeightScene`` seen by ``camera``: its height map ``[H, W]`` (cm, NaN
+    unknown), with the camera's noise and dropout drawn from ``rng`` (default: a fixed seed)."""
+    return height_map(_depth(scene, camera, rng, config), camera, scene.height.shape, config.table_size)
+
+
+def observe_coverage(scene, camera: Camera = Camera(), rng=None, config: TrialConfig = TrialConfig(),
+                     height_config=None) -> np.ndarray:
+    """As ``observe``, the scene's ``coverage`` ``[K, H, W]`` (NaN unknown) at the levels of
+    ``height_config`` (``tectum.HeightConfig``; default the default slices)."""
+    return coverage(_depth(scene, camera, rng, config), camera, height_config, scene.height.shape, config.table_size)

@@ -33,7 +33,7 @@ from tectum.raster import check_polygon, rasterise
 from . import scenes
 
 __all__ = ["Body", "HeightScene", "HEIGHT_FAMILIES", "height_map", "make_height_scene", "generate_heights",
-           "from_objects", "SOUND_FAMILIES", "true_sheets", "sound"]
+           "from_objects", "SOUND_FAMILIES", "covered", "coverage", "true_sheets", "sound"]
 
 
 class Body(NamedTuple):
@@ -151,18 +151,29 @@ def from_objects(objects, shape=(50, 50), family: str = "real") -> HeightScene:
     return _scene(bodies, family, shape)
 
 
+def covered(bodies: Sequence[Body], level: float, shape=(50, 50)) -> np.ndarray:
+    """``[H, W]``: the area of each square covered by a body reaching above ``level`` (cm), exact by
+    polygon areas. A body holds the bodies that rest on it: what reaches above ``level`` is, in each
+    stack, the lowest body that does (their polygons overlap, so the others are not rasterised with it)."""
+    up = [b.top > level for b in bodies]
+    polys = [b.polygon for b, u in zip(bodies, up) if u and not (b.support >= 0 and up[b.support])]
+    return np.clip(rasterise(polys, shape), 0.0, 1.0) if polys else np.zeros(shape)
+
+
+def coverage(bodies: Sequence[Body], config=None, shape=(50, 50)) -> np.ndarray:
+    """``[K, H, W]`` float32: ``covered`` at each height of ``tectum.height.coverage_levels(config)``
+    (default ``HeightConfig()``): the exact input of ``tectum.height.reflex_coverage``."""
+    from tectum.height import HeightConfig, coverage_levels
+
+    levels = coverage_levels(HeightConfig() if config is None else config)
+    return np.stack([covered(bodies, z, shape) for z in levels]).astype(np.float32)
+
+
 def true_sheets(bodies: Sequence[Body], z: float, grip: float, shape=(50, 50)):
     """``(grip, obstacle)`` ``[H, W]`` of a grasp with fingertips at ``z``, exact by polygon areas (not
-    by ``tectum.height``'s two-level reading of a height map): the area of each square covered by a
-    body reaching above ``z + grip`` (something to hold), and by one reaching above ``z`` (where no
-    finger or palm may go)."""
-    def covered(level):
-        # A body holds the bodies that rest on it: what reaches above ``level`` is, in each stack, the
-        # lowest body that does (their polygons overlap, so the others are not rasterised with it).
-        up = [b.top > level for b in bodies]
-        polys = [b.polygon for b, u in zip(bodies, up) if u and not (b.support >= 0 and up[b.support])]
-        return np.clip(rasterise(polys, shape), 0.0, 1.0) if polys else np.zeros(shape)
-    return covered(z + grip), covered(z)
+    read from a height map): ``covered`` above ``z + grip`` (something to hold) and above ``z`` (where
+    no finger or palm may go)."""
+    return covered(bodies, z + grip, shape), covered(bodies, z, shape)
 
 
 def sound(scene: HeightScene, command, config=None) -> bool:

@@ -1,14 +1,13 @@
-"""The reflex in a three-dimensional world: a height map -> height slices -> the darkness reflex's
+"""The reflex in a three-dimensional world: heights -> height slices -> the darkness reflex's
 stages on each slice -> a soft winner-take-all over slices -> a command with a grasp height ``z``.
 
 Paper (conclusion): "The most important alteration would be to have the system function in a three
 dimensional world ... Most of Guzman's features are local in nature ... the reflex is of value only if
 it is extremely fast." The detectors stay local and the same: only what they look at changes.
 
-Input: a height map ``[..., H, W]``, the height (cm, = retina units) of the surface above each square,
-averaged over the square (what a depth camera resampled onto the grid gives, ``tectum.sim.camera``);
-the table is 0. A non-finite square is unknown (a camera's missing pixel): a finger may not go there and
-it holds nothing to grip.
+The scene: the height (cm, = retina units) of the surface above each point of the table (the table is
+0), given square by square (below: ``Input``). A non-finite square is unknown (a camera's missing
+pixel): a finger may not go there and it holds nothing to grip.
 
 The hand's vertical geometry: its fingers reach ``finger_depth`` (the sim's 4 cm) below the palm, and
 the palm plate reaches as low as the fingertips (``tectum.sim.world``). A grasp at height ``z`` lowers
@@ -22,9 +21,9 @@ leaving at least half the finger on the object above; three slices reach support
 while keeping the cost near three darkness reflexes (the issue's budget). At each slice two
 darkness-like sheets, read by the SAME kernels (``tectum.detectors.tap_program``, ``tongue_and_bound``):
 
-  grip     ``occupancy(h, z_s + grip)``: object reaching at least ``grip`` (1 cm) above the fingertips,
+  grip     coverage above ``z_s + grip``: object reaching at least ``grip`` (1 cm) above the fingertips,
            read by the excitatory fields (class a's slot, class b's inward side): something to hold;
-  obstacle ``occupancy(h, z_s)``: anything taller than the fingertips, read by the inhibitory fields
+  obstacle coverage above ``z_s``: anything taller than the fingertips, read by the inhibitory fields
            (class a's finger flanks and palm row, class b's finger row): where a finger or the palm
            goes down, nothing may stand taller than the fingers' lowest point.
 
@@ -39,14 +38,26 @@ same grasp. The motor stage (``command_from_openings``) reads the slices' maps m
 ``tectum.hand.sound``, as does everything beyond the map; slot holding grip sheet). Flat objects lower than
 ``floor + grip`` never excite class a: the command is declined (``valid=False``).
 
-Occupancy: a square's mean height does not say how much of it is above ``z``. Our model: a square holds
-at most two surfaces, the highest and the lowest of its 3 x 3 neighbourhood, ``hi`` and ``lo``, in the
-proportion that gives its mean height ``h``; the part above ``z`` is then 1 (``z < lo``),
-``(h - lo) / (hi - lo)`` (``lo <= z < hi``) or 0. For a prism's edge square (its neighbours hold the
-prism's top and the table), that is exactly the proportion of it that the prism covers: on prisms
-standing on the table, every object taller than ``floor + grip``, the lowest slice's two sheets are the
-darkness retina, so the height reflex's (x, y, theta, width) are the darkness reflex's
-(``tests/test_height.py``).
+Input, in one of two forms (both read into the same sheets, then one program):
+
+  coverage  ``reflex_coverage``: ``[..., K, H, W]``, for each height of ``coverage_levels`` (every
+            ``z_s`` and ``z_s + grip``) the fraction of each square covered by something taller: exactly
+            what the sheets are. A depth camera gives it from its pixels (``tectum.sim.camera.coverage``),
+            a scene from its bodies (``tectum.sim.heights.coverage``). On prisms standing on the table
+            and taller than ``floor + grip`` the lowest slice's two sheets are then the darkness retina
+            itself, so the height reflex's (x, y, theta, width) are the darkness reflex's (with the same
+            veto, ``fit=False``; ``tests/test_height.py``).
+  height map ``reflex_height``: ``[..., H, W]`` mean heights, read as coverage by a model
+            (``coverage_of_map``). A square's mean height does not say how much of it is above ``z``.
+            Our model: a square holds at most two surfaces, the highest and the lowest of its 3 x 3
+            neighbourhood, ``hi`` and ``lo``, in the proportion that gives its mean height ``h``; the
+            part above ``z`` is then 1 (``z < lo``), ``(h - lo) / (hi - lo)`` (``lo <= z < hi``) or 0.
+            For a prism's edge square whose neighbours show the prism's top and the table, that is
+            exactly the proportion of it that the prism covers. It is off where no square of a
+            neighbourhood shows an object's top whole (a thin bar: the highest partial square is taken
+            for the top) and where three levels meet (a block's corner near its support's edge): the
+            map does not hold that information (docs/measurements.md: 97.7% agreement with the
+            darkness reflex on standing prisms, against 100% from coverage).
 """
 from __future__ import annotations
 
@@ -64,8 +75,9 @@ from tectum.detectors import fire, kernel_radius, tap_program
 from tectum.hand import sound
 from tectum.reflex import over_lanes
 
-__all__ = ["HeightConfig", "HeightCommand", "HeightSheets", "occupancy", "height_slices", "tongue_and_bound",
-           "clear", "reflex_height", "height_sheets"]
+__all__ = ["HeightConfig", "HeightCommand", "HeightSheets", "occupancy", "coverage_levels", "coverage_of_map",
+           "height_slices", "coverage_slices", "tongue_and_bound", "clear", "reflex_height", "reflex_coverage",
+           "height_sheets"]
 
 
 class HeightCommand(NamedTuple):
@@ -152,7 +164,8 @@ def _above(h, lo, hi, z):
 
 
 def occupancy(height, z: float) -> jnp.ndarray:
-    """The proportion of each square above height ``z`` (the module docstring's two-level model).
+    """The proportion of each square above height ``z`` read from a mean-height map (the module
+    docstring's two-level model).
 
     Args:
       height: ``[H, W, *lanes]`` mean surface heights, cm (non-finite: unknown, gives 0).
@@ -164,13 +177,59 @@ def occupancy(height, z: float) -> jnp.ndarray:
     return jnp.where(known, _above(h, lo, hi, z), 0.0)
 
 
+def coverage_levels(config: HeightConfig = HeightConfig()) -> tuple[float, ...]:
+    """The heights (cm, ascending) at which the slices read a square's coverage: every slice's grasp
+    height ``z_s`` (its obstacle sheet) and ``z_s + grip`` (its grip sheet); ``(0.5, 1.5, 2.5, 3.5,
+    4.5, 5.5)`` for the default slices. The layout of ``reflex_coverage``'s input."""
+    out = []
+    for z in sorted(config.levels + tuple(z + config.grip for z in config.levels)):
+        if not out or z - out[-1] > 1e-6:
+            out.append(z)
+    return tuple(out)
+
+
+def _level_index(config, z):
+    return min(range(len(coverage_levels(config))), key=lambda k: abs(coverage_levels(config)[k] - z))
+
+
+def coverage_of_map(height_map, config: HeightConfig = HeightConfig()) -> jnp.ndarray:
+    """A mean-height map ``[..., H, W]`` (cm; non-finite: unknown) read as coverage ``[..., K, H, W]``
+    at ``coverage_levels(config)`` by the two-level model (module docstring); unknown squares stay NaN.
+    Exact on a prism's edge squares whose 3 x 3 neighbourhood shows its top and the table; off where
+    no square of a neighbourhood shows an object's top (a thin bar) or three levels meet."""
+    hm = jnp.asarray(height_map, jnp.float32)
+    x = jnp.moveaxis(hm.reshape((-1,) + hm.shape[-2:]), 0, -1)  # [H, W, N]
+    h, lo, hi, known = _levels_around(x)
+    cov = jnp.stack([jnp.where(known, _above(h, lo, hi, z), jnp.nan) for z in coverage_levels(config)])
+    return jnp.moveaxis(cov, -1, 0).reshape(hm.shape[:-2] + cov.shape[:3])
+
+
+def _sheets(above, config: HeightConfig):
+    """``(grip, obstacle, known)`` from coverage maps ``above`` (a tuple of ``K`` maps ``[H, W, *lanes]``
+    at ``coverage_levels``): each a tuple of ``n_slices`` maps, and the known mask. A square is unknown
+    where any level is non-finite: there it holds nothing to grip and is an obstacle. Coverage is
+    clipped to [0, 1] and the grip sheet to the obstacle sheet (what reaches above ``z + grip`` reaches
+    above ``z``)."""
+    known = functools.reduce(jnp.logical_and, [jnp.isfinite(a) for a in above])
+    a = [jnp.clip(jnp.where(known, x, 0.0), 0.0, 1.0) for x in above]
+    obstacle = tuple(jnp.where(known, a[_level_index(config, z)], 1.0) for z in config.levels)
+    grip = tuple(jnp.minimum(a[_level_index(config, z + config.grip)], o) for z, o in zip(config.levels, obstacle))
+    return grip, obstacle, known
+
+
 def height_slices(height, config: HeightConfig = HeightConfig()):
-    """The slices' two sheets, ``(grip, obstacle)``, each a tuple of ``n_slices`` maps
-    ``[H, W, *lanes]``. Unknown squares hold nothing to grip and are an obstacle."""
+    """The slices' two sheets of a mean-height map ``[H, W, *lanes]``, ``(grip, obstacle)``, each a
+    tuple of ``n_slices`` maps ``[H, W, *lanes]`` (the two-level reading, ``coverage_of_map``).
+    Unknown squares hold nothing to grip and are an obstacle."""
     h, lo, hi, known = _levels_around(jnp.asarray(height, jnp.float32))
-    grip = tuple(jnp.where(known, _above(h, lo, hi, z + config.grip), 0.0) for z in config.levels)
-    obstacle = tuple(jnp.where(known, _above(h, lo, hi, z), 1.0) for z in config.levels)
-    return grip, obstacle
+    above = tuple(jnp.where(known, _above(h, lo, hi, z), jnp.nan) for z in coverage_levels(config))
+    return _sheets(above, config)[:2]
+
+
+def coverage_slices(coverage, config: HeightConfig = HeightConfig()):
+    """The slices' two sheets of coverage maps ``[K, H, W, *lanes]`` (``coverage_levels``), as
+    ``height_slices``'s."""
+    return _sheets(tuple(coverage), config)[:2]
 
 
 _EXCITATORY = (0, 2)  # fields of ``tap_program``'s rows: a exc., a inh., b exc., b inh.
@@ -212,13 +271,14 @@ class HeightSheets(NamedTuple):
     command: HeightCommand
 
 
-def _stages(height, config: HeightConfig):
-    """The reflex on height maps ``[H, W, L]``: ``(sheets, command)``; slices become lanes
-    ``[H, W, S * L]`` (slice-major) for the detectors, concurrence and selection."""
+def _stages(above, config: HeightConfig):
+    """The reflex on coverage maps (a tuple of ``K`` maps ``[H, W, L]``, ``coverage_levels``):
+    ``(sheets, command)``; slices become lanes ``[H, W, S * L]`` (slice-major) for the detectors,
+    concurrence and selection."""
     rc = config.reflex
-    n, s = height.shape[-1], config.n_slices
+    n, s = above[0].shape[-1], config.n_slices
     with jax.named_scope("height_slices"):
-        grip, obstacle = height_slices(height, config)
+        grip, obstacle, known = _sheets(above, config)
         grip_l, obstacle_l = jnp.concatenate(grip, -1), jnp.concatenate(obstacle, -1)
     with jax.named_scope("detectors"):
         a, b = tongue_and_bound(grip_l, obstacle_l, rc)
@@ -242,15 +302,15 @@ def _stages(height, config: HeightConfig):
         strength = jnp.sum(strength.reshape(s, n) * weight, 0)
     with jax.named_scope("motor_command"):
         cmd = command_from_openings(sheets, region, o_left, o_right, (1.0,) * len(c), strength, rc,
-                                    jnp.isfinite(height), clear)
+                                    known, clear)
     z = jnp.sum(weight * levels[:, None], 0)
     valid = cmd.valid & (strength > rc.min_strength)
     command = HeightCommand(cmd.x, cmd.y, cmd.theta, cmd.width, z, strength, valid)
     return (grip, obstacle, c, weight), command
 
 
-def _command_lanes(height, config):
-    return _stages(height, config)[1]
+def _command_lanes(*args):
+    return _stages(args[:-1], args[-1])[1]
 
 
 # Maps per pass of the lane program on the CPU: as many as the darkness reflex's retinas (``LANE_CHUNK``),
@@ -262,17 +322,22 @@ LANES_PER_MAP = 1
 
 
 @jax.jit
-def _reflex_height(height, config):
-    return over_lanes(_command_lanes, (height,), config, lanes_per_sheet=LANES_PER_MAP)
+def _reflex_coverage(coverage, config):
+    k = coverage.shape[-3]
+    return over_lanes(_command_lanes, tuple(coverage[..., i, :, :] for i in range(k)), config,
+                      lanes_per_sheet=LANES_PER_MAP)
 
 
-def _check(height) -> jnp.ndarray:
+_coverage_of_map = jax.jit(coverage_of_map)
+
+
+def _check(height, rank: int = 2, what: str = "a height map is an array (..., H, W)") -> jnp.ndarray:
     if not hasattr(height, "shape") or not hasattr(height, "dtype"):
         height = jnp.asarray(height)
-    if height.ndim < 2 or height.shape[-1] < 1 or height.shape[-2] < 1:
-        raise ValueError(f"a height map is an array (..., H, W) with H, W >= 1; got shape {tuple(height.shape)}")
+    if height.ndim < rank or min(height.shape[height.ndim - rank:], default=1) < 1:
+        raise ValueError(f"{what} with H, W >= 1; got shape {tuple(height.shape)}")
     if not (jnp.issubdtype(height.dtype, jnp.floating) or jnp.issubdtype(height.dtype, jnp.integer)):
-        raise TypeError(f"a height map holds heights in cm (numbers); got dtype {height.dtype}")
+        raise TypeError(f"{what} of numbers; got dtype {height.dtype}")
     return jnp.asarray(height, jnp.float32)
 
 
@@ -284,11 +349,22 @@ def _config(config) -> HeightConfig:
     return config
 
 
-def reflex_height(height_map, config: HeightConfig | ReflexConfig = HeightConfig()) -> HeightCommand:
-    """The grasp reflex on a height map: one command, with its grasp height, per map.
+def _check_coverage(coverage, config: HeightConfig) -> jnp.ndarray:
+    k = len(coverage_levels(config))
+    coverage = _check(coverage, 3, f"coverage is an array (..., {k}, H, W), one map per coverage_levels height,")
+    if coverage.shape[-3] != k:
+        raise ValueError(f"coverage holds one map per height of coverage_levels(config) {coverage_levels(config)}: "
+                         f"(..., {k}, H, W); got shape {tuple(coverage.shape)}")
+    return coverage
 
-    A sibling of ``tectum.reflex`` (which keeps the darkness retina and ``GraspCommand``); the module
-    docstring says how heights are read.
+
+def reflex_height(height_map, config: HeightConfig | ReflexConfig = HeightConfig()) -> HeightCommand:
+    """The grasp reflex on a mean-height map: one command, with its grasp height, per map.
+
+    A sibling of ``tectum.reflex`` (which keeps the darkness retina and ``GraspCommand``). The map is
+    read as coverage by the two-level model (``coverage_of_map``, module docstring), then
+    ``reflex_coverage``. Where the coverage is known (a depth camera's pixels, ``tectum.sim.camera.coverage``;
+    a scene's bodies, ``tectum.sim.heights.coverage``), ``reflex_coverage`` reads it exactly.
 
     Args:
       height_map: ``(..., H, W)`` mean surface height of each square above the table, cm (= retina
@@ -302,22 +378,48 @@ def reflex_height(height_map, config: HeightConfig | ReflexConfig = HeightConfig
     Raises:
       ValueError, TypeError: at trace time, for a map of the wrong rank or dtype, or a wrong config.
     """
-    return _reflex_height(_check(height_map), _config(config))
+    config = _config(config)
+    return _reflex_coverage(_coverage_of_map(_check(height_map), config), config)
+
+
+def reflex_coverage(coverage, config: HeightConfig | ReflexConfig = HeightConfig()) -> HeightCommand:
+    """The grasp reflex on per-level coverage: one command, with its grasp height, per scene.
+
+    Args:
+      coverage: ``(..., K, H, W)``: the fraction of each square's area covered by something taller
+        than each of the ``K`` heights ``coverage_levels(config)`` (cm; ascending), in [0, 1]
+        (clipped); non-finite: unknown. On prisms standing on the table and taller than every level,
+        each map is the darkness retina, and so are the lowest slice's sheets.
+      config: as ``reflex_height``'s.
+    Returns:
+      ``HeightCommand`` as ``reflex_height``'s. Differentiable in the coverage; ``jax.jit``-compiled.
+    Raises:
+      ValueError, TypeError: at trace time, for an input of the wrong shape or dtype, or a wrong config.
+    """
+    config = _config(config)
+    return _reflex_coverage(_check_coverage(coverage, config), config)
 
 
 @jax.jit
-def _height_sheets(height, config):
-    def one(hm):
-        (grip, obstacle, c, weight), cmd = _stages(hm[..., None], config)
+def _height_sheets(coverage, config):
+    def one(cov):
+        (grip, obstacle, c, weight), cmd = _stages(tuple(cov[..., None]), config)
         squeeze = lambda t: jnp.stack(t)[..., 0]
         return HeightSheets(squeeze(grip), squeeze(obstacle),
                             jnp.stack(c).transpose(3, 0, 1, 2),
                             weight[:, 0], jax.tree_util.tree_map(lambda v: v[0], cmd))
-    batch = height.shape[:-2]
-    out = jax.vmap(one)(height.reshape((-1,) + height.shape[-2:]))
+    batch = coverage.shape[:-3]
+    out = jax.vmap(one)(coverage.reshape((-1,) + coverage.shape[-3:]))
     return jax.tree_util.tree_map(lambda v: v.reshape(batch + v.shape[1:]), out)
 
 
-def height_sheets(height_map, config: HeightConfig | ReflexConfig = HeightConfig()) -> HeightSheets:
-    """The slices' sheets, class c firing per slice, the slice weights and the command (for plots)."""
-    return _height_sheets(_check(height_map), _config(config))
+def height_sheets(height_map=None, config: HeightConfig | ReflexConfig = HeightConfig(), *,
+                  coverage=None) -> HeightSheets:
+    """The slices' sheets, class c firing per slice, the slice weights and the command (for plots), of
+    a mean-height map ``(..., H, W)`` or (keyword) of ``coverage`` ``(..., K, H, W)``: give one."""
+    config = _config(config)
+    if (height_map is None) == (coverage is None):
+        raise ValueError("give a height map or coverage, not both")
+    if coverage is None:
+        coverage = _coverage_of_map(_check(height_map), config)
+    return _height_sheets(_check_coverage(coverage, config), config)

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 import tectum
+from bench import _heights
 from tectum.sim import heights
 
 camera = pytest.importorskip("tectum.sim.camera")
@@ -31,47 +32,40 @@ def test_a_tall_box_off_the_axis_is_its_exact_height_map():
     """A 4 x 4 x 12 cm box 12 cm off the optical axis, on the grid: the camera's height map is the exact
     one (walls seen in perspective weigh nothing; the top's pixels, nearer and smaller, weigh their
     footprint). The squares at the wall's foot read the wall's points without ``walls``: 2.5 cm from
-    1.5 m, where the table is."""
+    1.5 m, where the table is. Its coverage at every level is the exact one too."""
     box = np.array([[35.0, 20.0], [39.0, 20.0], [39.0, 24.0], [35.0, 24.0]])
     bodies = [heights.Body(box, 0.0, 12.0)]
-    hm = camera.height_map(camera.depth_image(bodies))
+    depth = camera.depth_image(bodies)
+    hm = camera.height_map(depth)
     np.testing.assert_allclose(hm[10:40, 10:45], heights.height_map(bodies)[10:40, 10:45], atol=0.05)
-
-
-def _same(a, b, k):
-    if bool(a.valid[k]) != bool(b.valid[k]):
-        return False
-    if not bool(a.valid[k]):
-        return True
-    dth = (float(a.theta[k] - b.theta[k]) + math.pi) % (2 * math.pi) - math.pi
-    return (math.hypot(float(a.x[k] - b.x[k]), float(a.y[k] - b.y[k])) < 1.0 and abs(dth) < math.radians(10)
-            and abs(float(a.z[k] - b.z[k])) < 0.5)
+    cov = camera.coverage(depth)
+    np.testing.assert_allclose(cov[:, 10:40, 10:45], heights.coverage(bodies)[:, 10:40, 10:45], atol=0.01)
+    with pytest.raises(ValueError):
+        camera.depth_image(bodies, world_of="boxes")
 
 
 @pytest.mark.slow
 def test_reflex_from_the_camera_decides_alike_and_grasps_soundly():
-    """Noiseless renders of stacked, mixed, standing and tall scenes: the same command (within 1 cm, 10
-    degrees and one slice) as on the exact height map on at least the issue's 95% of them, the same
-    decision on all, and every grasp from the camera sound in 3-D on the true bodies. Measured on 48
-    scenes (these four families, 12 each, seed 9): the same command on 44 (91.7%; 40 from 1.5 m at 24
-    degrees; 37 and 42 with the plain mean of the points, walls and footprints ignored), the same
-    decision on 48; the reflex fed the exact height map of the sim's boxes (what the camera sees)
-    agreed with the polygons' on 46. On these 12: 12. docs/measurements.md."""
+    """Noiseless renders of stacked, mixed, standing and tall scenes (3 each, seed 9), read as coverage
+    from the pixels: the same command (within 1 cm, 10 degrees and 0.5 cm of z;
+    ``bench._heights.same_command``) as on the bodies' exact coverage on at least the issue's 95%, the
+    same decision on all, and every grasp from the camera sound in 3-D on the true bodies. Measured:
+    MEASURED. docs/measurements.md."""
     sc = [s for f in ("stacked", "mixed", "prisms", "tall") for s in heights.generate_heights(f, 3, seed=9)]
-    seen = np.stack([camera.observe(s) for s in sc])
-    exact = tectum.reflex_height(np.stack([s.height for s in sc]))
-    got = tectum.reflex_height(seen)
+    seen = np.stack([camera.observe_coverage(s) for s in sc])
+    exact = tectum.height.reflex_coverage(np.stack([heights.coverage(s.bodies) for s in sc]))
+    got = tectum.height.reflex_coverage(seen)
     assert np.all(np.asarray(exact.valid) == np.asarray(got.valid))
     assert all(heights.sound(s, jax.tree_util.tree_map(lambda v: v[k], got)) for k, s in enumerate(sc)
                if bool(got.valid[k]))
-    assert np.mean([_same(exact, got, k) for k in range(len(sc))]) >= 0.95
+    assert _heights.same_command(exact, got, pos=1.0, ang=math.radians(10), width=np.inf, z=0.5).mean() >= 0.95
 
 
 @pytest.mark.slow
 def test_noise_and_missing_pixels_leave_unknown_squares_and_a_sound_grasp():
     s = heights.generate_heights("stacked", 1, seed=12)[0]
     cam = camera.Camera(sigma=0.1, dropout=0.3)
-    hm = camera.observe(s, cam, np.random.default_rng(1))
-    assert np.all(np.isfinite(hm[5:45, 5:45]))  # 16 pixels a square: some return in each
-    cmd = tectum.reflex_height(hm)
+    cov = camera.observe_coverage(s, cam, np.random.default_rng(1))
+    assert np.all(np.isfinite(cov[:, 5:45, 5:45]))  # 16 pixels a square: some return in each
+    cmd = tectum.height.reflex_coverage(cov)
     assert bool(cmd.valid) and heights.sound(s, cmd)
