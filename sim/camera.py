@@ -146,18 +146,62 @@ def walls(x, y, z) -> np.ndarray:
         return steep(0) | steep(1)
 
 
+FILL = 1.0  # squares: the widest gap between neighbouring pixels' footprints read as hidden lower surface
+
+
+def _footprints(depth, u, v, side, ok):
+    """Each pixel's footprint on the table plane, ``(u0, u1, v0, v1)`` in squares: the square of side
+    ``side`` about its point ``(u, v)``, widened where the table is hidden between it and its neighbour
+    along an image axis. Beyond a tall object's far edge the top's last pixel and the next one, on the
+    table, are neighbours whose footprints leave a gap (the strip the object hides: 0.7 cm for a 14 cm
+    object 15 cm off the axis from 3 m); up to ``FILL`` squares of it are given to the deeper pixel:
+    what a vertical wall hides is the surface beyond it (our prior; the scenes' prisms have vertical
+    walls). Wider gaps stay unseen. (Moving the deeper footprint's edge onto the nearer one's where
+    they overlap as well, and stopping footprints at wall pixels' points, read no better: the mean
+    coverage error per scene 1.25 against 1.23 squares, 12 scenes.)"""
+    u0, u1, v0, v1 = u - side / 2, u + side / 2, v - side / 2, v + side / 2
+    # (upper edge of a, lower edge of b) for neighbours a, b in the order of growing u (columns) and
+    # of growing v (rows, from the bottom of the image up).
+    for a_hi, b_lo, da, db, pair in (
+            (u1[:, :-1], u0[:, 1:], depth[:, :-1], depth[:, 1:], ok[:, :-1] & ok[:, 1:]),
+            (v1[1:], v0[:-1], depth[1:], depth[:-1], ok[1:] & ok[:-1])):
+        gap = np.where(pair, b_lo - a_hi, 0.0)
+        gap = np.where((gap > 0) & (gap <= FILL), gap, 0.0)
+        b_deeper = db >= da
+        b_lo -= np.where(b_deeper, gap, 0.0)  # views: the footprints' edges in place
+        a_hi += np.where(b_deeper, 0.0, gap)
+    return u0, u1, v0, v1
+
+
 def _squares(depth, camera: Camera, shape, table_size: float):
-    """The pixels that count, resampled onto the grid: ``(cell, area, z)`` of every pixel seen, not on a
-    wall and inside the grid: its square's flat index, its footprint on the table plane ``(depth /
-    f)^2`` (cm^2: a surface nearer the camera has more, smaller pixels) and its height (cm)."""
+    """The pixels that count, resampled onto the grid: ``(cell, area, z)``, one entry for each part of
+    a pixel that is seen, not on a wall, and falls in a square of the grid: that square's flat index,
+    the part's area on the table plane (cm^2) and the pixel's height (cm). A pixel's footprint is the
+    square of side ``depth / f`` about its point (a surface nearer the camera has more, smaller
+    pixels), widened over hidden strips (``_footprints``) and split among the squares it overlaps, so
+    that a square's seen area is the area of it that the pixels cover, not a count of the pixel
+    centres that fall in it."""
+    depth = np.asarray(depth, float)
     x, y, z = back_project(depth, camera, table_size)
     h, w = shape
     ok = np.isfinite(x) & np.isfinite(y) & np.isfinite(z) & ~walls(x, y, z)
-    j = np.floor(x[ok] * w / table_size).astype(int)
-    i = np.floor(y[ok] * h / table_size).astype(int)
-    area = (np.asarray(depth, float)[ok] / camera.focal) ** 2
-    inside = (i >= 0) & (i < h) & (j >= 0) & (j < w)
-    return i[inside] * w + j[inside], area[inside], z[ok][inside]
+    scale = w / table_size  # squares per cm (square squares: h / table_size alike)
+    side = np.where(ok, depth, 0.0) / camera.focal * scale
+    u0, u1, v0, v1 = _footprints(np.where(ok, depth, 0.0), np.where(ok, x, 0.0) * scale,
+                                 np.where(ok, y, 0.0) * h / table_size, side, ok)
+    u0, u1, v0, v1, z = u0[ok], u1[ok], v0[ok], v1[ok], z[ok]
+    cells, areas, zs = [], [], []
+    for dj in range(3):
+        j = np.floor(u0).astype(int) + dj
+        fu = np.clip(np.minimum(u1, j + 1) - np.maximum(u0, j), 0.0, None)
+        for di in range(3):
+            i = np.floor(v0).astype(int) + di
+            fv = np.clip(np.minimum(v1, i + 1) - np.maximum(v0, i), 0.0, None)
+            keep = (i >= 0) & (i < h) & (j >= 0) & (j < w) & (fu * fv > 0)
+            cells.append(i[keep] * w + j[keep])
+            areas.append((fu * fv)[keep] / scale ** 2)
+            zs.append(z[keep])
+    return np.concatenate(cells), np.concatenate(areas), np.concatenate(zs)
 
 
 def _mean(cell, area, values, shape) -> np.ndarray:
