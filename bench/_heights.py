@@ -2,11 +2,12 @@
 an exhaustive search on the same scenes, judged in 3-D and in grasp trials with the true heights.
 
 Methods:
-  height      ``tectum.reflex_height`` on the scene's height map; the hand descends to its ``z``.
+  height      ``tectum.height.reflex_coverage`` on the scene's exact coverage (``heights.coverage``: what
+              a depth camera's pixels give, ``sim.camera.coverage``); the hand descends to its ``z``.
   darkness    ``tectum.reflex`` on the scene's silhouette; the hand descends to the table
               (``TrialConfig.tip_clearance``), as in every 2-D trial.
   exhaustive  at each of the height reflex's slice heights, lowest first, ``bench.baselines.exhaustive``
-              (every grid pose) on that slice's obstacle sheet (``tectum.height.height_slices``); the
+              (every grid pose) on that slice's obstacle sheet (``tectum.height.coverage_slices``); the
               first pose that is also clear of the slice's grip sheet (``tectum.height.clear``) is
               taken, at that height: the best that the same sheets allow.
 Per family and method: ``valid``; ``sound_3d`` (``tectum.sim.heights.sound`` on the true bodies, at the
@@ -38,11 +39,11 @@ METHODS = ("height", "darkness", "exhaustive")
 TRIAL_CONFIG = trials.TrialConfig(supports=1, steps_descend=80, feet=6)
 
 
-def exhaustive_3d(height_maps, config: th.HeightConfig = th.HeightConfig(), chunk: int = 4) -> tectum.HeightCommand:
-    """The exhaustive search at the slice heights (module docstring), ``height_maps [n, H, W]``."""
-    hm = jnp.asarray(height_maps, jnp.float32)
-    grip, obstacle = th.height_slices(jnp.moveaxis(hm, 0, -1), config)
-    n = hm.shape[0]
+def exhaustive_3d(coverage, config: th.HeightConfig = th.HeightConfig(), chunk: int = 4) -> tectum.HeightCommand:
+    """The exhaustive search at the slice heights (module docstring), ``coverage [n, K, H, W]``."""
+    cov = jnp.asarray(coverage, jnp.float32)
+    grip, obstacle = th.coverage_slices(jnp.moveaxis(cov, 0, -1), config)
+    n = cov.shape[0]
     out = None
     for z, g, o in zip(config.levels, grip, obstacle):
         g, o = jnp.moveaxis(g, -1, 0), jnp.moveaxis(o, -1, 0)
@@ -74,13 +75,13 @@ def run(families, n, seed, engine, prog=None, on_family=None):
     tip = TRIAL_CONFIG.tip_clearance
     for fi, fam in enumerate(families):
         sc = heights.generate_heights(fam, n, seed=seed * 1000 + 500 + fi)
-        hm = np.stack([s.height for s in sc])
+        cov = np.stack([heights.coverage(s.bodies, shape=s.height.shape) for s in sc])
         retina = np.stack([s.retina for s in sc]).astype(np.float32)
         t0 = time.perf_counter()
-        cmds = {"height": jax.tree_util.tree_map(np.asarray, tectum.reflex_height(hm))}
+        cmds = {"height": jax.tree_util.tree_map(np.asarray, th.reflex_coverage(cov))}
         t_h = time.perf_counter() - t0
         cmds["darkness"] = jax.tree_util.tree_map(np.asarray, tectum.reflex(retina))
-        cmds["exhaustive"] = exhaustive_3d(hm)
+        cmds["exhaustive"] = exhaustive_3d(cov)
         sound = {"height": _sound(sc, cmds["height"]), "darkness": _sound(sc, cmds["darkness"], z=tip),
                  "exhaustive": _sound(sc, cmds["exhaustive"])}
         objs = [[b.polygon for b in s.bodies] for s in sc]
