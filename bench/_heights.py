@@ -73,8 +73,9 @@ def run(families, n, seed, engine, prog=None, on_family=None):
     """``{family: {method: {...}}}`` (module docstring); ``on_family(result)`` after each family."""
     result = {}
     tip = TRIAL_CONFIG.tip_clearance
-    for fi, fam in enumerate(families):
-        sc = heights.generate_heights(fam, n, seed=seed * 1000 + 500 + fi)
+    for fam in families:
+        # Each family's scenes depend on the seed and the family, not on which families run with it.
+        sc = heights.generate_heights(fam, n, seed=seed * 1000 + 500 + FAMILIES.index(fam))
         cov = np.stack([heights.coverage(s.bodies, shape=s.height.shape) for s in sc])
         retina = np.stack([s.retina for s in sc]).astype(np.float32)
         t0 = time.perf_counter()
