@@ -29,17 +29,29 @@ def test_back_projection_of_a_flat_table_is_its_grid():
 
 @pytest.mark.slow
 def test_a_tall_box_off_the_axis_is_its_exact_height_map():
-    """A 4 x 4 x 12 cm box 12 cm off the optical axis, on the grid: the camera's height map is the exact
-    one (walls seen in perspective weigh nothing; the top's pixels, nearer and smaller, weigh their
-    footprint). The squares at the wall's foot read the wall's points without ``walls``: 2.5 cm from
-    1.5 m, where the table is. Its coverage at every level is the exact one too."""
+    """A 4 x 4 x 12 cm box 12 cm off the optical axis, on the grid: the camera's height map and
+    coverage are the exact ones away from its outline, and within half a pixel's width of edge on it
+    (a pixel's footprint, split among the squares it covers, straddles the edge: 0.12 cm at the table,
+    so at most 0.12 of a square, 12 x 0.12 cm of mean height). Walls seen in perspective weigh nothing;
+    kept, they put the squares at the walls' feet off by more (measured: coverage 0.16 against 0.11,
+    height 1.75 against 1.35 cm)."""
     box = np.array([[35.0, 20.0], [39.0, 20.0], [39.0, 24.0], [35.0, 24.0]])
     bodies = [heights.Body(box, 0.0, 12.0)]
     depth = camera.depth_image(bodies)
-    hm = camera.height_map(depth)
-    np.testing.assert_allclose(hm[10:40, 10:45], heights.height_map(bodies)[10:40, 10:45], atol=0.05)
-    cov = camera.coverage(depth)
-    np.testing.assert_allclose(cov[:, 10:40, 10:45], heights.coverage(bodies)[:, 10:40, 10:45], atol=0.01)
+    cam = camera.Camera()
+    half_pixel = cam.height * math.tan(math.radians(cam.fovy) / 2) / cam.size  # cm at the table
+    hm, cov = camera.height_map(depth), camera.coverage(depth)
+    exact_hm, exact_cov = heights.height_map(bodies), heights.coverage(bodies)
+    near = np.zeros((50, 50), bool)
+    near[19:25, 34:40] = True  # the box's outline squares and their neighbours
+    near[20:24, 35:39] = False
+    near[20, 35:39] = near[23, 35:39] = True
+    near[20:24, 35] = near[20:24, 38] = True
+    far = ~near
+    np.testing.assert_allclose(hm[far], exact_hm[far], atol=1e-3)
+    np.testing.assert_allclose(cov[:, far], exact_cov[:, far], atol=1e-3)
+    assert np.max(np.abs(cov - exact_cov)) <= half_pixel
+    assert np.max(np.abs(hm - exact_hm)) <= 12.0 * half_pixel
     with pytest.raises(ValueError):
         camera.depth_image(bodies, world_of="boxes")
 
@@ -49,8 +61,12 @@ def test_reflex_from_the_camera_decides_alike_and_grasps_soundly():
     """Noiseless renders of stacked, mixed, standing and tall scenes (3 each, seed 9), read as coverage
     from the pixels: the same command (within 1 cm, 10 degrees and 0.5 cm of z;
     ``bench._heights.same_command``) as on the bodies' exact coverage on at least the issue's 95%, the
-    same decision on all, and every grasp from the camera sound in 3-D on the true bodies. Measured:
-    MEASURED. docs/measurements.md."""
+    same decision on all, and every grasp from the camera sound in 3-D on the true bodies. Measured
+    (``bench._heights.camera_agreement``, 24 a family, seed 9: these 12 are the first 3 of each): the
+    same command on 94 of 96 (97.9%), the same decision and a sound camera grasp on 96 of 96; from the
+    camera's mean-height map against the exact height map 93 of 96. Before the footprints were split
+    among squares and widened over hidden strips, and with the trial world's boxes rendered, 44 of 48
+    (height maps). docs/measurements.md."""
     sc = [s for f in ("stacked", "mixed", "prisms", "tall") for s in heights.generate_heights(f, 3, seed=9)]
     seen = np.stack([camera.observe_coverage(s) for s in sc])
     exact = tectum.height.reflex_coverage(np.stack([heights.coverage(s.bodies) for s in sc]))
