@@ -1,30 +1,36 @@
 """A depth camera over the table: MuJoCo renders a depth image, which is back-projected and resampled
-onto the retina's grid as a height map (``tectum.reflex_height``'s input).
+onto the retina's grid as coverage (``coverage``: ``tectum.height.reflex_coverage``'s input) or as a
+height map (``height_map``: ``tectum.reflex_height``'s).
 
 The camera (``Camera``): a pinhole looking straight down from ``height`` cm above the table's centre
 (``(table_size / 2, table_size / 2)``), vertical field of view ``fovy`` degrees, ``size x size`` pixels
 (default 3 m, 12 degrees, 256 x 256: the 50 cm patch fills 79% of the image, about 0.25 cm a pixel at
 the table, some 16 pixels a retina square; high and narrow, so that a tall object hides little of the
 table beyond it: a 14 cm object 15 cm off the axis hides a 0.7 cm strip, 1.6 cm from 1.5 m at 24
-degrees, where the reflex fed the camera agreed with the exact map on 40 of 48 scenes against 44). Rendered headless through EGL (``tectum.sim`` sets
-``MUJOCO_GL``, as for ``sim.render``), by
-MuJoCo's free camera (elevation -90 degrees, azimuth 90: image rows run along -y, columns along +x), with
-the hand moved out of sight; MuJoCo's depth buffer is the distance along the optical axis, so a pixel's
-height above the table is ``height - depth``.
+degrees, where the reflex fed the camera agreed with the exact map on 40 of 48 scenes against 44).
+Rendered headless through EGL (``tectum.sim`` sets ``MUJOCO_GL``, as for ``sim.render``), by MuJoCo's
+free camera (elevation -90 degrees, azimuth 90: image rows run along -y, columns along +x); MuJoCo's
+depth buffer is the distance along the optical axis, so a pixel's height above the table is
+``height - depth``.
 
 Back-projection: pixel ``(r, c)`` at depth ``d`` sees the point ``x = cx + (c + 0.5 - W/2) d / f``,
-``y = cy - (r + 0.5 - H/2) d / f`` (``f = (H/2) / tan(fovy/2)`` pixels), at that height. Resampling
-(``height_map``): a retina square's height is the mean height over the part of it the camera sees,
-each pixel weighted by its footprint on the table plane and pixels on walls left out, as the height
-map of ``tectum.sim.heights`` is a mean over area; a square no pixel sees (hidden behind a tall
-object, or lost) is NaN: unknown, which the height reflex treats as neither empty nor graspable. What
-lies outside the picture is unknown too.
+``y = cy - (r + 0.5 - H/2) d / f`` (``f = (H/2) / tan(fovy/2)`` pixels), at that height. Resampling:
+each pixel stands for its footprint, the square of side ``d / f`` about its point, split among the
+squares it overlaps; pixels on walls weigh nothing (a vertical wall has no area seen from above); where
+a tall object hides the table beyond its far edge, the gap between neighbouring pixels' footprints is
+given to the deeper pixel (``_footprints``). A square's height is the mean height over the area of it
+the pixels cover (as the height map of ``tectum.sim.heights`` is a mean over area), its coverage at a
+level the part of that area above the level. A square no pixel sees (hidden behind a tall object, or
+lost) is NaN: unknown, which the height reflex treats as neither empty nor graspable. What lies
+outside the picture is unknown too.
 
 Sensor model (``noise``): Gaussian depth noise of ``sigma`` cm per pixel, and each pixel missing
 (no return) with probability ``dropout``, before back-projection.
 
-The objects are drawn as the trial world's boxes (``sim.world``: a polygon as up to 8 boxes, 2-4% of area
-off on curved outlines), so the camera sees the simulated objects, not the exact polygons.
+The scene: by default the bodies as they are, each convex piece of a polygon a prism mesh
+(``depth_image(world_of="prisms")``); ``world_of="trial"`` renders the trial world's boxes instead
+(``sim.world``: a polygon as up to 8 boxes, 2-4% of area off on curved outlines and up to 0.65 of a
+square at a hexagon's corners), with the hand moved out of sight.
 """
 from __future__ import annotations
 
