@@ -71,9 +71,9 @@ def test_height_reflex_gives_the_darkness_command_on_standing_prisms():
     single graspable families, two and three objects; 66 scenes): on their exact coverage the lowest
     slice's sheets are the darkness retina, so the height reflex gives the command of the darkness
     reflex with the same veto (``fit=False``: the height reflex has no fit) on at least the issue's 98%.
-    Measured: 66/66 here, 263/264 at seed 100 (24 a family). Read from the mean-height map (the
-    two-level model): 64/66 here, 259/264 at seed 100, 258/264 over seeds 21-24 before the fit became
-    the darkness reflex's default: the map does not say how much of a square a thin bar covers where
+    Measured: 66/66 here, 264/264 over seeds 21-24, 263/264 at seed 100 (24 a family). Read from the
+    mean-height map (the two-level model): 64/66 here, 258/264 over seeds 21-24, 259/264 at seed 100:
+    the map does not say how much of a square a thin bar covers where
     no square shows its top whole. Against the default darkness reflex (fit on) 1/66: the fit moves the
     hand. docs/measurements.md."""
     pairs = _heights.standing_prisms(6, seed=21)
