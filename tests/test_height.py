@@ -73,9 +73,8 @@ def test_height_reflex_gives_the_darkness_command_on_standing_prisms():
     reflex with the same veto (``fit=False``: the height reflex has no fit) on at least the issue's 98%.
     Measured: 66/66 here, 264/264 over seeds 21-24, 263/264 at seed 100 (24 a family). Read from the
     mean-height map (the two-level model): 64/66 here, 258/264 over seeds 21-24, 259/264 at seed 100:
-    the map does not say how much of a square a thin bar covers where
-    no square shows its top whole. Against the default darkness reflex (fit on) 1/66: the fit moves the
-    hand. docs/measurements.md."""
+    the map does not say how much of a square a thin bar covers where no square shows its top whole.
+    Against the default darkness reflex (fit on) 1/66: the fit moves the hand. docs/measurements.md."""
     pairs = _heights.standing_prisms(6, seed=21)
     r = np.stack([p[1] for p in pairs]).astype(np.float32)
     d = tectum.reflex(r, CFG.reflex.replace(fit=False))
