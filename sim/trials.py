@@ -586,7 +586,11 @@ def _mjx_program(cfg):
         _single_threaded_lapack()
     def run(base, pairs, fields, qpos, ctrl):
         def one(xs):
-            return _mjx_trial(base, pairs, cfg, *xs)
+            # float32 matrix products: a GPU's default is TF32 (10-bit mantissa), too coarse for the
+            # constraint solver (on the H200, before this: MJX agreed with native on 0.90 of trials
+            # and held 0.60 of sound ellipse grasps that native held 1.00); no effect on the CPU
+            with jax.default_matmul_precision("highest"):
+                return _mjx_trial(base, pairs, cfg, *xs)
         n = qpos.shape[0]
         pad = -n % cfg.map_batch  # whole chunks only: a remainder vmap would run beside the scan
         xs = jax.tree_util.tree_map(lambda a: jnp.concatenate([a, jnp.repeat(a[:1], pad, 0)]), (fields, qpos, ctrl))

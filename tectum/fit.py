@@ -189,7 +189,9 @@ def _prefix_sums(v, xp):
         return np.cumsum(np.cumsum(v, 0), 1)
     down = jnp.tril(jnp.ones((v.shape[0], v.shape[0]), v.dtype))
     across = jnp.triu(jnp.ones((v.shape[1], v.shape[1]), v.dtype))
-    return jnp.einsum("skc,kt->stc", jnp.tensordot(down, v, 1), across)
+    hi = jax.lax.Precision.HIGHEST  # float32 products: a GPU's default (TF32, 10-bit mantissa) would
+    # leave errors of ~1e-3 of a table's total, and the parts' areas are differences of such totals
+    return jnp.einsum("skc,kt->stc", jnp.tensordot(down, v, 1, precision=hi), across, precision=hi)
 
 
 def poses(dark, unseen, hand, xp=jnp):
