@@ -2,11 +2,12 @@
 an exhaustive search on the same scenes, judged in 3-D and in grasp trials with the true heights.
 
 Methods:
-  height      ``tectum.reflex_height`` on the scene's height map; the hand descends to its ``z``.
+  height      ``tectum.height.reflex_coverage`` on the scene's exact coverage (``heights.coverage``: what
+              a depth camera's pixels give, ``sim.camera.coverage``); the hand descends to its ``z``.
   darkness    ``tectum.reflex`` on the scene's silhouette; the hand descends to the table
               (``TrialConfig.tip_clearance``), as in every 2-D trial.
   exhaustive  at each of the height reflex's slice heights, lowest first, ``bench.baselines.exhaustive``
-              (every grid pose) on that slice's obstacle sheet (``tectum.height.height_slices``); the
+              (every grid pose) on that slice's obstacle sheet (``tectum.height.coverage_slices``); the
               first pose that is also clear of the slice's grip sheet (``tectum.height.clear``) is
               taken, at that height: the best that the same sheets allow.
 Per family and method: ``valid``; ``sound_3d`` (``tectum.sim.heights.sound`` on the true bodies, at the
@@ -38,11 +39,11 @@ METHODS = ("height", "darkness", "exhaustive")
 TRIAL_CONFIG = trials.TrialConfig(supports=1, steps_descend=80, feet=6)
 
 
-def exhaustive_3d(height_maps, config: th.HeightConfig = th.HeightConfig(), chunk: int = 4) -> tectum.HeightCommand:
-    """The exhaustive search at the slice heights (module docstring), ``height_maps [n, H, W]``."""
-    hm = jnp.asarray(height_maps, jnp.float32)
-    grip, obstacle = th.height_slices(jnp.moveaxis(hm, 0, -1), config)
-    n = hm.shape[0]
+def exhaustive_3d(coverage, config: th.HeightConfig = th.HeightConfig(), chunk: int = 4) -> tectum.HeightCommand:
+    """The exhaustive search at the slice heights (module docstring), ``coverage [n, K, H, W]``."""
+    cov = jnp.asarray(coverage, jnp.float32)
+    grip, obstacle = th.coverage_slices(jnp.moveaxis(cov, 0, -1), config)
+    n = cov.shape[0]
     out = None
     for z, g, o in zip(config.levels, grip, obstacle):
         g, o = jnp.moveaxis(g, -1, 0), jnp.moveaxis(o, -1, 0)
@@ -72,15 +73,16 @@ def run(families, n, seed, engine, prog=None, on_family=None):
     """``{family: {method: {...}}}`` (module docstring); ``on_family(result)`` after each family."""
     result = {}
     tip = TRIAL_CONFIG.tip_clearance
-    for fi, fam in enumerate(families):
-        sc = heights.generate_heights(fam, n, seed=seed * 1000 + 500 + fi)
-        hm = np.stack([s.height for s in sc])
+    for fam in families:
+        # Each family's scenes depend on the seed and the family, not on which families run with it.
+        sc = heights.generate_heights(fam, n, seed=seed * 1000 + 500 + FAMILIES.index(fam))
+        cov = np.stack([heights.coverage(s.bodies, shape=s.height.shape) for s in sc])
         retina = np.stack([s.retina for s in sc]).astype(np.float32)
         t0 = time.perf_counter()
-        cmds = {"height": jax.tree_util.tree_map(np.asarray, tectum.reflex_height(hm))}
+        cmds = {"height": jax.tree_util.tree_map(np.asarray, th.reflex_coverage(cov))}
         t_h = time.perf_counter() - t0
         cmds["darkness"] = jax.tree_util.tree_map(np.asarray, tectum.reflex(retina))
-        cmds["exhaustive"] = exhaustive_3d(hm)
+        cmds["exhaustive"] = exhaustive_3d(cov)
         sound = {"height": _sound(sc, cmds["height"]), "darkness": _sound(sc, cmds["darkness"], z=tip),
                  "exhaustive": _sound(sc, cmds["exhaustive"])}
         objs = [[b.polygon for b in s.bodies] for s in sc]
@@ -122,4 +124,85 @@ def targets(result):
     if "stacked" in result:
         gain = result["stacked"]["height"]["success"] - result["stacked"]["darkness"]["success"]
         out["stacked_gain"], out["stacked_gain_ok"] = gain, bool(gain >= 0.30)
+    return out
+
+
+# Agreement (issue 12): the height reflex against the darkness reflex on standing prisms, and against itself
+# fed a depth camera. "The same command": the tests' tolerances (tests/test_height.py, tests/test_camera.py).
+SAME_POS, SAME_ANG, SAME_WIDTH = 0.5, np.radians(3.0), 0.25
+
+
+def standing_prisms(n_per_family: int, seed: int):
+    """Scenes of prisms standing on the table, every object 4-10 cm tall (as tall as the fingers or
+    taller): ``n_per_family`` of each single graspable family of ``tectum.sim.scenes`` and of its two-
+    and three-object families, heights drawn per object. ``(bodies, retina)`` per scene."""
+    from tectum.sim import scenes
+    rng = np.random.default_rng(seed)
+    out = []
+    for fam in tuple(scenes.GRASPABLE) + ("two", "three"):
+        for sc in scenes.generate(fam, n_per_family, seed=seed):
+            out.append(([heights.Body(p, 0.0, rng.uniform(4.0, 10.0)) for p in sc.polygons], sc.retina))
+    return out
+
+
+def same_command(a, b, pos=SAME_POS, ang=SAME_ANG, width=SAME_WIDTH, z=None) -> np.ndarray:
+    """``[n]`` bool: the same validity, and the same (x, y, theta, width) (and ``z`` within ``z`` cm,
+    if given) where valid."""
+    ax, bx = (np.stack([np.asarray(getattr(c, f), np.float64) for f in ("x", "y", "theta", "width")], -1) for c in (a, b))
+    dth = (ax[:, 2] - bx[:, 2] + np.pi) % (2 * np.pi) - np.pi
+    close = (np.hypot(ax[:, 0] - bx[:, 0], ax[:, 1] - bx[:, 1]) < pos) & (np.abs(dth) < ang) & (np.abs(ax[:, 3] - bx[:, 3]) < width)
+    if z is not None:
+        close &= np.abs(np.asarray(a.z) - np.asarray(b.z)) < z
+    av, bv = np.asarray(a.valid), np.asarray(b.valid)
+    return (av == bv) & (close | ~av)
+
+
+def prism_agreement(n_per_family: int, seed: int) -> dict:
+    """The height reflex on the exact coverage (``heights.coverage``) and on the mean-height map, each
+    against the darkness reflex with the height reflex's veto (``fit=False``) and with the default fit."""
+    pairs = standing_prisms(n_per_family, seed)
+    retina = np.stack([r for _, r in pairs]).astype(np.float32)
+    cov = np.stack([heights.coverage(b) for b, _ in pairs])
+    hm = np.stack([heights.height_map(b) for b, _ in pairs])
+    cfg = th.HeightConfig()
+    dark = {"veto": tectum.reflex(retina, cfg.reflex.replace(fit=False)), "fit": tectum.reflex(retina)}
+    ours = {"coverage": th.reflex_coverage(cov, cfg), "height_map": tectum.reflex_height(hm, cfg)}
+    out = {"n": len(pairs), "seed": seed, "n_per_family": n_per_family}
+    for k, h in ours.items():
+        for d, c in dark.items():
+            same = same_command(c, h)
+            out[f"{k}_vs_darkness_{d}"] = {"same": int(same.sum()), "rate": float(same.mean()),
+                                          "misses": [int(i) for i in np.flatnonzero(~same)]}
+        low = np.abs(np.asarray(h.z) - cfg.levels[0]) < 1e-3
+        out[f"{k}_lowest_slice"] = float(low[np.asarray(h.valid)].mean())
+    return out
+
+
+def camera_agreement(n_per_family: int, seed: int, families=heights.SOUND_FAMILIES, camera=None) -> dict:
+    """The height reflex fed a noiseless depth camera (``tectum.sim.camera``) against itself fed the
+    exact scene, on ``n_per_family`` scenes of each family (seed ``seed``): coverage from the camera's
+    pixels against the bodies' exact coverage, and the camera's mean-height map against the exact
+    height map. "The same command": validity, and within 1 cm, 10 degrees and 0.5 cm of ``z`` where
+    valid (``tests/test_camera.py``); ``same_with_width`` also within 0.5 cm of width."""
+    from tectum.sim import camera as cam
+    camera = cam.Camera() if camera is None else camera
+    sc = [s for f in families for s in heights.generate_heights(f, n_per_family, seed=seed)]
+    t0 = time.perf_counter()
+    depth = [cam.depth_image(s.bodies, camera) for s in sc]
+    seconds = time.perf_counter() - t0
+    shape = sc[0].height.shape
+    inputs = {"coverage": (np.stack([heights.coverage(s.bodies, shape=shape) for s in sc]),
+                           np.stack([cam.coverage(d, camera, None, shape) for d in depth]), th.reflex_coverage),
+              "height_map": (np.stack([s.height for s in sc]),
+                             np.stack([cam.height_map(d, camera, shape) for d in depth]), tectum.reflex_height)}
+    out = {"n": len(sc), "seed": seed, "families": list(families), "render_seconds": seconds}
+    for k, (exact, seen, fn) in inputs.items():
+        e, g = fn(exact), fn(seen)
+        same = same_command(e, g, pos=1.0, ang=np.radians(10), width=np.inf, z=0.5)
+        snd = _sound(sc, g)
+        out[k] = {"same": int(same.sum()), "rate": float(same.mean()), "misses": [int(i) for i in np.flatnonzero(~same)],
+                  "same_with_width": int(same_command(e, g, pos=1.0, ang=np.radians(10), width=0.5, z=0.5).sum()),
+                  "same_decision": int(np.sum(np.asarray(e.valid) == np.asarray(g.valid))),
+                  "camera_valid": int(np.sum(g.valid)), "camera_sound": int(snd.sum()),
+                  "exact_sound": int(_sound(sc, e).sum())}
     return out
