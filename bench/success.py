@@ -131,7 +131,7 @@ def _commands(name, retina, key, cfg, chunk, exhaustive_chunk=4):
 def _sensor_sweep(families, a, rcfg, tcfg):
     """``--sensors``: soundness and trial success per family, perturbation and level, adapted and raw
     (module docstring); the JSON is rewritten after every family."""
-    configs = {"adapted": rcfg, "raw": rcfg.replace(adapt=False)}
+    configs = {"adapted": rcfg} if a.no_raw else {"adapted": rcfg, "raw": rcfg.replace(adapt=False)}
     conditions = [("clean", None, {})] + sim_scenes.sweep() + [
         ("done_all", 0.5, {m: max(sim_scenes.LEVELS[m]) / 2 for m in ("noise", "blur", "table", "gradient")})]
     trials = not a.no_trials
@@ -370,6 +370,7 @@ def main(argv=None):
                    help="soundness under the camera models (tectum.sim.scenes.perturb), adapted and raw; no trials")
     p.add_argument("--no-trials", action="store_true", help="--sensors: soundness only, no trials")
     p.add_argument("--raw-trials", action="store_true", help="--sensors: trials of the raw reflex too")
+    p.add_argument("--no-raw", action="store_true", help="--sensors: the adapted reflex only (no raw rows)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", default="out/success.json")
     p.add_argument("--png", default=None, help="plot (default: the JSON path with .png)")

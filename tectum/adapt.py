@@ -79,7 +79,7 @@ import jax.numpy as jnp
 import numpy as np
 
 __all__ = ["adapt", "background", "noise_level", "greyness", "soft_threshold", "edge_spread", "blur_sigma",
-           "deblur", "wiener_taps", "S0", "SPREAD_BIAS", "SIGMA_LOW", "SIGMA_HIGH", "PSF_RADIUS", "WIENER_RADIUS",
+           "deblur", "wiener_taps", "outline", "OUTLINE_BLUR", "S0", "SPREAD_BIAS", "SIGMA_LOW", "SIGMA_HIGH", "PSF_RADIUS", "WIENER_RADIUS",
            "WIENER_FREQS", "WIENER_LAMBDA", "WIENER_NOISE",
            "EDGE_EPS", "GREY_LOW", "GREY_HIGH", "OUTLIER", "MAX_BACKGROUND", "MAD_TO_SIGMA",
            "MEDIAN_RANGE", "MEDIAN_STEPS"]
@@ -101,6 +101,9 @@ WIENER_RADIUS, WIENER_FREQS = 5, 64  # the inverse filter's half-width (squares)
 # the filter's regularisation: a floor (its gain is at most 1 / (2 sqrt(lambda)), 3.5), and the noise's
 # share (tried: 0.02 + {10, 30, 100} sigma^2 and 0.005 - 0.1 alone; docs/measurements.md)
 WIENER_LAMBDA, WIENER_NOISE = 0.02, 100.0
+# the fit's clearance (``outline``): object area added per unit length of outline, per square of
+# estimated blur (screened on rgb_train: 0.06 and 0.12; docs/measurements.md)
+OUTLINE_BLUR = 0.06
 # median |y - mean_3x3 y| of Gaussian noise of unit deviation: 0.6745 * sqrt(1 - 1/9)
 MAD_TO_SIGMA = 1.0 / (0.6745 * math.sqrt(8.0 / 9.0))
 
@@ -272,7 +275,37 @@ def deblur(y, sigma, noise, xp=jnp):
     return xp.where(sigma > 0, xp.clip(f, 0.0, 1.0), y)
 
 
-def adapt(retina, config, xp=jnp):
+def outline(adapted, blur, noise, xp=jnp):
+    """The picture the fit reads (``tectum.fit``'s negative information), ``[H, W, *lanes]``: the
+    adapted retina ``adapted`` with its outline grown by a clearance in proportion to the optics'
+    estimated point spread ``blur [*lanes]`` (``blur_sigma``, squares) on a retina that reads no sensor
+    noise (``noise [*lanes]``, ``noise_level``, is 0): each square gains
+    ``OUTLINE_BLUR * blur * |grad y|`` (central differences, the sheet's edge squares repeated),
+    clipped to [0, 1]. Across a straight edge ``|grad y|`` sums to 1, so the object gains
+    ``OUTLINE_BLUR * blur`` squares of area per unit length of outline (less where the clip at 1
+    bites: on an exact edge about half of it), on the edge squares and the table squares beside
+    them. ``adapted`` itself where ``blur`` is 0 or ``noise`` is not: on an exact retina the identity.
+
+    Why: the deconvolution and the grey threshold leave a defocused outline thinner than the true
+    shape (rgb_train, blur 1.0, at the clean retina's sound poses the picture puts 0.033 squares less
+    object under a finger than the true shape does, and more than 0.05 less under a third of them),
+    and the fit, which allows a finger 5% of its area on the picture's object, picks among its poses
+    the ones where the picture reads thinnest. A clearance from the adaptation's own estimate of the
+    blur offsets that: docs/measurements.md (issue 14) has the screen. One that grows with the
+    noise estimate was tried too and lost soundness at every gain tried (the noise's error at the
+    edges is not a bias that room cures: more room only declines); and noise alone widens the edges'
+    spread (``edge_spread`` reads 0.6 squares at noise 0.1), so on a noisy retina the blur estimate
+    is partly noise and the clearance is left off."""
+    p = _pad(xp, adapted, 1, mode="edge")
+    h, w = adapted.shape[:2]
+    gx = (p[1:h + 1, 2:w + 2] - p[1:h + 1, 0:w]) / 2
+    gy = (p[2:h + 2, 1:w + 1] - p[0:h, 1:w + 1]) / 2
+    g = xp.sqrt(gx * gx + gy * gy + GRAD_FLOOR) - math.sqrt(GRAD_FLOOR)
+    gain = xp.where(noise > 0, 0.0, OUTLINE_BLUR * blur)
+    return xp.where(gain > 0, xp.clip(adapted + gain * g, 0.0, 1.0), adapted)
+
+
+def adapt(retina, config, xp=jnp, with_outline: bool = False):
     """The adapted retina: local object contrast in [0, 1] (module docstring: the model).
 
     Args:
@@ -280,8 +313,10 @@ def adapt(retina, config, xp=jnp):
       config: ``ReflexConfig``: ``adapt`` (static; ``False`` returns ``retina`` itself), ``surround``
         (static, squares), ``noise_gain`` and ``grey_threshold`` (traced gains).
       xp: ``jax.numpy`` (default) or ``numpy`` (the serial organisation).
+      with_outline: also return the fit's picture (``outline``; ``retina`` itself with the stage off).
     Returns:
-      ``[H, W, *lanes]``, table 0, black objects 1; the identity on an exact retina.
+      ``[H, W, *lanes]``, table 0, black objects 1; the identity on an exact retina. With
+      ``with_outline``, ``(adapted, outline)``, both the identity on an exact retina.
 
     Gradients hold the adaptation's state fixed: the table level ``b``, the neighbour bounds and the
     blur estimate are constants to ``jax.grad`` (the noise and grey levels are counts, flat anyway), so
@@ -291,7 +326,7 @@ def adapt(retina, config, xp=jnp):
     fixed, about as long as without the stage.)
     """
     if not config.adapt:
-        return retina
+        return (retina, retina) if with_outline else retina
     fixed = jax.lax.stop_gradient if xp is jnp else (lambda v: v)
     b = fixed(background(retina, config.surround, xp))
     y = xp.clip((retina - b) / (1.0 - b), 0.0, 1.0)
@@ -301,5 +336,7 @@ def adapt(retina, config, xp=jnp):
     noise = noise_level(y, xp)
     tau = config.noise_gain * noise
     y = xp.where(tau > 0, 1.0 - soft_threshold(1.0 - soft_threshold(y, tau, xp), tau, xp), y)
-    y = deblur(y, fixed(blur_sigma(y, xp)), fixed(noise), xp)
-    return soft_threshold(y, config.grey_threshold * ramp, xp)
+    blur = fixed(blur_sigma(y, xp))
+    y = deblur(y, blur, fixed(noise), xp)
+    y = soft_threshold(y, config.grey_threshold * ramp, xp)
+    return (y, outline(y, blur, fixed(noise), xp)) if with_outline else y

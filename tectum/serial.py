@@ -29,7 +29,8 @@ structured arrays (``CELL``; d and e cells also carry their finger opening). The
         averaged command first and the region's most excited cell if the average has no sound pose.
 
 The retina's own adaptation (``tectum.adapt``, on by default) runs first, on numpy in float64: the
-same code as the parallel stage's, so serial and parallel read the same adapted retina.
+same code as the parallel stage's, so serial and parallel read the same adapted retina (and the fit the same
+outline of it, ``tectum.adapt.outline``).
 
 Dense maps. Nothing here has the shape of the retina except the retina itself: the only whole-retina
 operations are the retina's adaptation, the finiteness check and listing the dark squares (a boolean
@@ -467,14 +468,15 @@ def sheets(retina: np.ndarray, config: ReflexConfig = ReflexConfig(), seen=None)
                             empty_cells, regions,
                             zero_regions, zero_winner, membership,
                             GraspCommand(0.0, 0.0, 0.0, 0.0, strength, False))
+    edges = retina
     if config.adapt:  # no dense float64 copy of the retina when the stage is off
-        retina = adapt(retina.astype(np.float64), config, xp=np)
+        retina, edges = adapt(retina.astype(np.float64), config, xp=np, with_outline=True)
     a, b = _detector_lists(retina, config)
     d, e, c = _concurrence_lists(a, b, config, shape)
     regions, zero_regions, zero_winner, membership, strength = _select(c, config, shape)
     if seen is not None:  # as tectum.reflex takes it: bool [H, W], the squares the retina saw
         seen = np.broadcast_to(np.asarray(seen, bool), shape)
-    cmd = _motor(retina, c, d, e, membership, strength, config, shape, seen, regions)
+    cmd = _motor(edges, c, d, e, membership, strength, config, shape, seen, regions)
     cmd = cmd._replace(valid=bool(cmd.valid and strength > float(config.min_strength)))
     return SerialSheets(retina, a, b, d, e, c, regions, zero_regions, zero_winner, membership, cmd)
 

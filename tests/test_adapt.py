@@ -89,8 +89,12 @@ def test_identity_on_exact_retinas():
     and on the paper's scenes, in numpy and in JAX."""
     clean = np.concatenate([_clean(), np.stack([paper.retina(n) for n in sorted(paper.SCENES)])])
     np.testing.assert_array_equal(_adapt_jax(clean), clean)
+    f = jax.jit(lambda x: jnp.moveaxis(jnp.stack(A.adapt(jnp.moveaxis(x, 0, -1), CONFIG, with_outline=True)), -1, 1))
+    np.testing.assert_array_equal(np.asarray(f(jnp.asarray(clean))), np.stack([clean, clean]))  # the fit's picture too
     for r in clean[::5]:
         np.testing.assert_array_equal(A.adapt(r.astype(np.float64), CONFIG, xp=np), r)
+        for v in A.adapt(r.astype(np.float64), CONFIG, xp=np, with_outline=True):
+            np.testing.assert_array_equal(v, r)
 
 
 @pytest.mark.parametrize("levels", [dict(noise=0.1), dict(blur=1.0), dict(table=0.3, gradient=0.3),
@@ -105,6 +109,33 @@ def test_numpy_equals_jax_equals_oracle(levels):
     ref = np.stack([_oracle(r) for r in x])
     np.testing.assert_allclose(par, ser, atol=NUMPY_JAX_TOL)
     np.testing.assert_allclose(ser, ref, atol=ORACLE_TOL)
+
+
+def test_outline_grows_a_blurred_edge_by_its_clearance():
+    """The fit's picture (``outline``): across a defocused straight edge the object gains
+    ``OUTLINE_BLUR * blur`` squares of area per row, on the edge's squares only; blur 0 is the
+    identity; numpy (float64) and JAX (float32, lanes last) agree; with the stage off the fit reads
+    the raw retina."""
+    from scipy.special import ndtr
+
+    x = (np.arange(50) + 0.5)[None, :] - np.linspace(20.2, 23.7, 50)[:, None]  # an edge at a slant
+    edge = ndtr(x / 1.05)  # defocused by one square (and the squares' own box), dark on the right
+    blur = np.array([0.0, 0.5, 1.0])
+    y = np.repeat(edge[:, :, None], 3, -1)
+    ser = A.outline(y, blur, np.zeros(3), xp=np)
+    par = np.asarray(jax.jit(A.outline)(jnp.asarray(y, jnp.float32), jnp.asarray(blur, jnp.float32), jnp.zeros(3)))
+    np.testing.assert_allclose(par, ser, atol=1e-5)
+    np.testing.assert_array_equal(ser[..., 0], edge)
+    gain = (ser - y).sum(axis=1)  # [rows, lanes]: object area added per row
+    np.testing.assert_allclose(gain[5:-5, 1:], np.broadcast_to(A.OUTLINE_BLUR * blur[1:], (40, 2)), rtol=0.05)
+    far = np.abs(x) > 6  # the edge's squares and their neighbours gain, no other
+    assert np.all(np.abs(ser - y)[far] <= 1e-6)
+    np.testing.assert_array_equal(A.outline(y, blur, np.full(3, 0.01), xp=np), y)  # none on a noisy retina
+    r = _camera(_clean(1)[:2], seed=8, blur=1.0)
+    off = A.adapt(r[0].astype(np.float64), CONFIG.replace(adapt=False), xp=np, with_outline=True)
+    assert off[0] is off[1]
+    adapted, fit_picture = A.adapt(r[0].astype(np.float64), CONFIG, xp=np, with_outline=True)
+    assert fit_picture.sum() > adapted.sum() and np.all(fit_picture >= adapted)
 
 
 def test_unbatched_equals_lanes():
