@@ -24,13 +24,15 @@ the true shape, so a wide opening on a small object is not sound. Among the soun
 has the largest
 
   score = inner + slot - MARGIN_COST (darkness within ``MARGIN`` inside the fingers and the palm)
-          - BRUSH_COST (darkness under the fingers and the palm) + OPEN_GAIN w - MOVE_COST (|ds| + |dt|),
+          - BRUSH_COST (darkness under the fingers and the palm) + OPEN_GAIN w - MOVE_COST (|ds| + |dt|)
+          - STRADDLE_COST min(darkness under the left finger, under the right one),
 
 so the hand takes as much of the object as deep as it can (a full-hand grasp wherever one exists: the
 inner half fills only when the palm is near the object, a fingertip grasp holds little there: this is
-the bias toward full-hand grasps), keeps its fingers clear of the object's edges, opens as far as the
-neighbourhood allows, and moves no further from the averaged command than it must. No sound pose: the
-command is not valid (the object is declined).
+the bias toward full-hand grasps), keeps its fingers clear of the object's edges and, where it cannot,
+at least one finger (an object under both is wider than the opening there, and blocks the descent in
+physics), opens as far as the neighbourhood allows, and moves no further from the averaged command
+than it must. No sound pose: the command is not valid (the object is declined).
 
 Sub-square precision. A boundary square's darkness proportion says how much of it the object covers;
 its neighbours say on which side. Each square is read as a half-plane edge: its normal is the
@@ -93,6 +95,16 @@ BRUSH_COST = 20.0  # per square of darkness under a finger or the palm (a sound 
 OPEN_GAIN = 0.25  # per unit of opening: open as far as the neighbourhood allows
 MOVE_COST = 0.25  # per unit moved from the command
 GRAD_EPS = 1e-6
+# Straddling: object under both fingers at once is wider than the opening within the fingers' span.
+# CONVENTIONS' 6% allows it, but the hand, open to its width, cannot come down round it: on rgb_train
+# every sound pose that failed in native trials had object under both fingers (36 of 36; each landed
+# on the object in the descent, the object 0.1-0.8 past each face on the true shape), poses with one
+# finger over the object held (11 of 11: the hand pushes it aside), poses with both held 47 of 83, by
+# contact softness (MJX disagreed with native on 8 of them). So the lesser of the two fingers'
+# darkness costs STRADDLE_COST a square: the fit prefers a pose that leaves one finger clear. A cost,
+# not a veto: the 1 cm retina reads slivers of a few millimetres poorly, and a veto (tried: both
+# fingers 0.125 deep) declined 5 sound rgb_train objects for 2 more held. docs/measurements.md.
+STRADDLE_COST = 100.0  # per square of object under the less covered finger (100 and 400 chose alike)
 # The averaged command turned about its slot centre, radians, in the order tried: the averaged angle of
 # cells 45 degrees apart lies up to ~25 degrees off a tight part's axis (docs/measurements.md).
 TURNS = tuple(math.radians(d) for d in (0, -8, 8, -16, 16, -24, 24))
@@ -177,7 +189,9 @@ def _prefix_sums(v, xp):
         return np.cumsum(np.cumsum(v, 0), 1)
     down = jnp.tril(jnp.ones((v.shape[0], v.shape[0]), v.dtype))
     across = jnp.triu(jnp.ones((v.shape[1], v.shape[1]), v.dtype))
-    return jnp.einsum("skc,kt->stc", jnp.tensordot(down, v, 1), across)
+    hi = jax.lax.Precision.HIGHEST  # float32 products: a GPU's default (TF32, 10-bit mantissa) would
+    # leave errors of ~1e-3 of a table's total, and the parts' areas are differences of such totals
+    return jnp.einsum("skc,kt->stc", jnp.tensordot(down, v, 1, precision=hi), across, precision=hi)
 
 
 def poses(dark, unseen, hand, xp=jnp):
@@ -190,7 +204,8 @@ def poses(dark, unseen, hand, xp=jnp):
     ``PALM_FRAC``, the fingers and the palm together reach at most ``tectum.hand.UNSEEN_TOL`` squares
     onto unseen ones (what the retina does not show is unknown, not empty: CONVENTIONS.md), and the
     slot holds object on ``SLOT_FRAC`` of its area, its inner half on ``INNER_FRAC`` (unseen squares
-    hold no object)."""
+    hold no object). Object under both fingers at once (wider than the opening within the fingers'
+    span, where the hand cannot come down round it) costs ``STRADDLE_COST`` a square of the lesser."""
     l, fw, w_max = hand.finger_length, hand.finger_width, hand.max_opening
     ds, dt, ws = pose_grid(w_max)
     _, _, row, col = frame(float(w_max), float(l), float(fw))
@@ -223,7 +238,7 @@ def poses(dark, unseen, hand, xp=jnp):
               & (palm <= PALM_FRAC * fw * (w + 2 * fw)) & (unseen_parts <= UNSEEN_TOL)
               & (slot >= SLOT_FRAC * l * w) & (inner >= INNER_FRAC * l / 2 * w))
         score = (inner + slot - MARGIN_COST * margin - BRUSH_COST * (left + right + palm + unseen_parts)
-                 + OPEN_GAIN * w - MOVE_COST * move)
+                 + OPEN_GAIN * w - MOVE_COST * move - STRADDLE_COST * xp.minimum(left, right))
         scores.append(xp.where(ok, score, -xp.inf))
     return xp.stack(scores)
 
@@ -253,12 +268,13 @@ def fit(picture: jax.Array, command, config):
     return x, y, jnp.asarray(ws, jnp.float32)[wi], jnp.isfinite(scores.reshape(-1)[best])
 
 
-def turned(command, turn: float, finger_length: float, xp=jnp):
-    """``command`` with its angle turned by ``turn`` radians (a Python float) about its slot centre
+def turned(command, turn, finger_length: float, xp=jnp):
+    """``command`` with its angle turned by ``turn`` radians (a Python float, or a traced scalar under
+    ``jax.numpy``) about its slot centre
     (``finger_length / 2`` ahead of the palm: the hand turns about the part it holds, not about its
     palm), the angle wrapped to [-pi, pi] (unchanged for ``turn == 0``); ``xp``: ``jax.numpy`` or
     ``numpy``."""
-    if turn == 0:
+    if isinstance(turn, (int, float)) and turn == 0:
         return command
     half = finger_length / 2
     theta = command.theta + turn
@@ -333,10 +349,11 @@ def choose(averaged, best, others, retina, config, seen=None, test=None):
     each orientation's winning region's command, leaves ``[n_orient, *lanes]``, strongest first
     (``regional``); ``retina``, ``seen``: ``[H, W, *lanes]`` (at most one lane axis).
 
-    Each candidate after the first is fitted only where some lane still lacks a sound pose (a
-    ``lax.cond`` on the whole pass of lanes: on the drawn families the averaged command almost always
-    fits, and the pass skips the rest; under ``vmap`` both branches run, with the same result); the
-    regional commands are computed likewise only where a lane still needs them.
+    The candidates are one ``lax.scan`` (one fit in the program, not one a
+    candidate); each is fitted only where some lane still lacks a sound pose (a ``lax.cond`` on the
+    whole pass of lanes: on the drawn families the averaged command almost always fits, and the pass
+    skips the rest; under ``vmap`` both branches run, with the same result); the regional commands are
+    computed likewise only where a lane still needs them.
 
     With ``config.fit`` off, or with a ``test`` of its own (the height reflex's), the bare command meets
     the footprint veto instead: the averaged command if ``test`` (default ``tectum.hand.clear``) passes
@@ -352,30 +369,35 @@ def choose(averaged, best, others, retina, config, seen=None, test=None):
     if seen is None:
         seen = jnp.ones(retina.shape, bool)
     pictures = sub_square(retina, seen) if retina.ndim == 2 else jax.vmap(sub_square, in_axes=(2, 2))(retina, seen)
-    done = []  # the lanes with a sound pose so far, as the regional candidates are reached
+    # All candidates in one scan (the fit compiled once for all of them, not once a candidate): step
+    # i < n_turn tries the averaged command turned by TURNS[i] (TURNS[0] = 0: the averaged command
+    # itself), step n_turn + r the r-th region's command, computed at step n_turn only where some lane
+    # still needs it.
+    turns = jnp.asarray(TURNS, jnp.float32)
+    n_turn = len(TURNS)
+    shape = jax.eval_shape(others)
+    n_reg = shape.x.shape[0]
+    # zeros shaped from a lane input, not constants: under shard_map the carry and both branches of
+    # a cond must vary over the same mesh axes (tests/test_sharding.py, tests/test_distributed.py)
+    lane_zeros = lambda s: jnp.broadcast_to(jnp.zeros_like(averaged.x, s.dtype), s.shape)
+    regs = jax.tree_util.tree_map(lane_zeros, shape)
+    out, ok = averaged, jnp.zeros_like(averaged.valid)
 
-    def regional_list():
-        shape = jax.eval_shape(others)
-        # zeros shaped from a lane input, not constants: under shard_map both branches must vary
-        # over the same mesh axes (tests/test_sharding.py, tests/test_distributed.py)
-        none = lambda: jax.tree_util.tree_map(
-            lambda s: jnp.broadcast_to(jnp.zeros_like(averaged.x, s.dtype), s.shape), shape)
-        cmds = jax.lax.cond(jnp.any(~done[-1] & averaged.valid), others, none)
-        return [jax.tree_util.tree_map(lambda v: v[r], cmds) for r in range(shape.x.shape[0])]
-
-    tried = candidates(averaged, regional_list, config.finger_length)
-    first = next(tried)
-    x, y, width, ok = _fit_lanes(pictures, first, config)
-    ok = ok & first.valid
-    out = first._replace(x=x, y=y, width=width)
-    done.append(ok)
-    for cand in tried:
+    def step(carry, i):
+        out, ok, regs = carry
+        regs = jax.lax.cond((i == n_turn) & jnp.any(~ok & averaged.valid), lambda r: others(), lambda r: r, regs)
+        by_turn = jax.tree_util.tree_map(  # exactly the averaged command at step 0
+            lambda a, b: jnp.where(i == 0, a, b), averaged,
+            turned(averaged, turns[jnp.minimum(i, n_turn - 1)], config.finger_length))
+        by_region = jax.tree_util.tree_map(lambda v: v[jnp.clip(i - n_turn, 0, n_reg - 1)], regs)
+        cand = jax.tree_util.tree_map(lambda a, b: jnp.where(i < n_turn, a, b), by_turn, by_region)
         need = ~ok & cand.valid
         x, y, width, ok_c = jax.lax.cond(
-            jnp.any(need), lambda c=cand: _fit_lanes(pictures, c, config),
-            lambda c=cand: (c.x, c.y, c.width, jnp.zeros_like(ok)))
+            jnp.any(need), lambda c: _fit_lanes(pictures, c, config),
+            lambda c: (c.x, c.y, c.width, jnp.zeros_like(ok)), cand)
         take = need & ok_c
         out = jax.tree_util.tree_map(lambda a, b: jnp.where(take, b, a), out, cand._replace(x=x, y=y, width=width))
-        ok = ok | take
-        done.append(ok)
+        return (out, ok | take, regs), None
+
+    (out, ok, _), _ = jax.lax.scan(step, (out, ok, regs), jnp.arange(n_turn + n_reg))
     return out._replace(valid=ok)
