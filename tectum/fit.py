@@ -76,7 +76,7 @@ from tectum.select import awkwardness, pool
 
 
 __all__ = ["edge_ramps", "sub_square", "fit", "turned", "regional", "candidates", "choose", "poses", "frame", "pose_grid", "STAND_OFFS",
-           "SIDE_SHIFTS", "OPENINGS_FRACTION", "SAMPLES", "GRAD_EPS"]
+           "SIDE_SHIFTS", "OPENINGS_FRACTION", "SAMPLES", "GRAD_EPS", "PART_EPS"]
 
 SAMPLES = 8  # frame-image samples per unit length (the edge model is resolved to 1/8 square)
 STAND_OFFS = tuple(0.25 * k for k in range(-4, 11))  # palm moved along the approach: -1 .. +2.5
@@ -96,6 +96,10 @@ BRUSH_COST = 20.0  # per square of darkness under a finger or the palm (a sound 
 OPEN_GAIN = 0.25  # per unit of opening: open as far as the neighbourhood allows
 MOVE_COST = 0.25  # per unit moved from the command
 GRAD_EPS = 1e-6
+# squares within this of empty or full keep their plain darkness: the adaptation leaves residues of
+# 1e-34 .. 1e-17 that float32 and float64 round differently, and a ramp drawn for such a square puts
+# darkness 0.5 on its border (the ramp is 1 / SAMPLES wide)
+PART_EPS = 1e-6
 # Straddling: object under both fingers at once is wider than the opening within the fingers' span.
 # CONVENTIONS' 6% allows it, but the hand, open to its width, cannot come down round it: on rgb_train
 # every sound pose that failed in native trials had object under both fingers (36 of 36; each landed
@@ -105,6 +109,7 @@ GRAD_EPS = 1e-6
 # darkness costs STRADDLE_COST a square: the fit prefers a pose that leaves one finger clear. A cost,
 # not a veto: the 1 cm retina reads slivers of a few millimetres poorly, and a veto (tried: both
 # fingers 0.125 deep) declined 5 sound rgb_train objects for 2 more held. docs/measurements.md.
+SCORE_STEP = 1e-3  # poses' scores are compared on this grid (``poses``)
 STRADDLE_COST = 100.0  # per square of object under the less covered finger (100 and 400 chose alike)
 # The averaged command turned about its slot centre, radians, in the order tried: the averaged angle of
 # cells 45 degrees apart lies up to ~25 degrees off a tight part's axis (docs/measurements.md).
@@ -144,7 +149,7 @@ def edge_ramps(retina: jax.Array) -> jax.Array:
     gx = (at(-1, 1) + 2 * at(0, 1) + at(1, 1)) - (at(-1, -1) + 2 * at(0, -1) + at(1, -1))
     gy = (at(1, -1) + 2 * at(1, 0) + at(1, 1)) - (at(-1, -1) + 2 * at(-1, 0) + at(-1, 1))
     norm = jnp.hypot(gx, gy)
-    edge = (norm > GRAD_EPS) & (retina > 0) & (retina < 1)
+    edge = (norm > GRAD_EPS) & (retina > PART_EPS) & (retina < 1 - PART_EPS)
     nx, ny = gx / jnp.where(edge, norm, 1.0), gy / jnp.where(edge, norm, 1.0)
     a, b = jnp.maximum(jnp.abs(nx), jnp.abs(ny)), jnp.minimum(jnp.abs(nx), jnp.abs(ny))
     low = retina <= 0.5
@@ -245,7 +250,10 @@ def poses(dark, unseen, hand, xp=jnp):
               & (slot >= SLOT_FRAC * l * w) & (inner >= INNER_FRAC * l / 2 * w))
         score = (inner + slot - MARGIN_COST * margin - BRUSH_COST * (left + right + palm + unseen_parts)
                  + OPEN_GAIN * w - MOVE_COST * move - STRADDLE_COST * xp.minimum(left, right))
-        scores.append(xp.where(ok, score, -xp.inf))
+        # on the score's grid of SCORE_STEP: poses whose scores tie in exact arithmetic tie in float32
+        # too, in the sheets and in the serial lists alike (the first in grid order wins), rather than
+        # rounding (sums in another order) choosing between them
+        scores.append(xp.where(ok, xp.round(score / SCORE_STEP) * SCORE_STEP, -xp.inf))
     return xp.stack(scores)
 
 

@@ -332,8 +332,8 @@ def edge_ramps(retina):
     ``i W + j`` of the partly dark squares that have a darkness gradient and their ramps ``[n, 3]``;
     every other square keeps its plain darkness. Only their 3 x 3 neighbourhoods are read."""
     h, w = retina.shape
-    part = np.argwhere(retina > 0)  # the dark list, as the detectors make it ...
-    part = part[retina[part[:, 0], part[:, 1]] < 1]  # ... less its full squares
+    part = np.argwhere(retina > _fit.PART_EPS)  # the dark list (less residues: tectum.fit.PART_EPS) ...
+    part = part[retina[part[:, 0], part[:, 1]] < 1 - _fit.PART_EPS]  # ... less its full squares
     if len(part) == 0:
         return np.zeros(0, np.int64), np.zeros((0, 3))
     i, j = part[:, 0], part[:, 1]
