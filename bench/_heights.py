@@ -158,23 +158,23 @@ def same_command(a, b, pos=SAME_POS, ang=SAME_ANG, width=SAME_WIDTH, z=None) -> 
 
 
 def prism_agreement(n_per_family: int, seed: int) -> dict:
-    """The height reflex on the exact coverage (``heights.coverage``) and on the mean-height map, each
-    against the darkness reflex with the height reflex's veto (``fit=False``) and with the default fit."""
+    """The height reflex on the exact coverage (``heights.coverage``) and on the mean-height map against
+    the darkness reflex in the same mode: both with the fit (the default) and both with the footprint
+    veto (``fit=False``)."""
     pairs = standing_prisms(n_per_family, seed)
     retina = np.stack([r for _, r in pairs]).astype(np.float32)
     cov = np.stack([heights.coverage(b) for b, _ in pairs])
     hm = np.stack([heights.height_map(b) for b, _ in pairs])
-    cfg = th.HeightConfig()
-    dark = {"veto": tectum.reflex(retina, cfg.reflex.replace(fit=False)), "fit": tectum.reflex(retina)}
-    ours = {"coverage": th.reflex_coverage(cov, cfg), "height_map": tectum.reflex_height(hm, cfg)}
     out = {"n": len(pairs), "seed": seed, "n_per_family": n_per_family}
-    for k, h in ours.items():
-        for d, c in dark.items():
-            same = same_command(c, h)
-            out[f"{k}_vs_darkness_{d}"] = {"same": int(same.sum()), "rate": float(same.mean()),
-                                          "misses": [int(i) for i in np.flatnonzero(~same)]}
-        low = np.abs(np.asarray(h.z) - cfg.levels[0]) < 1e-3
-        out[f"{k}_lowest_slice"] = float(low[np.asarray(h.valid)].mean())
+    for mode, fit in (("fit", True), ("veto", False)):
+        cfg = th.HeightConfig(reflex=th.HeightConfig().reflex.replace(fit=fit))
+        dark = tectum.reflex(retina, cfg.reflex)
+        for k, h in (("coverage", th.reflex_coverage(cov, cfg)), ("height_map", tectum.reflex_height(hm, cfg))):
+            same = same_command(dark, h)
+            out[f"{k}_vs_darkness_{mode}"] = {"same": int(same.sum()), "rate": float(same.mean()),
+                                             "misses": [int(i) for i in np.flatnonzero(~same)]}
+            low = np.abs(np.asarray(h.z) - cfg.levels[0]) < 1e-3
+            out[f"{k}_{mode}_lowest_slice"] = float(low[np.asarray(h.valid)].mean())
     return out
 
 

@@ -92,7 +92,8 @@ def orient_select(c, config: ReflexConfig):
     return regions, winner, membership, strength
 
 
-def command_from_openings(retina, c, o_left, o_right, membership, strength, config, seen=None, test=None):
+def command_from_openings(retina, c, o_left, o_right, membership, strength, config, seen=None, test=None,
+                          region=None):
     """``tectum.motor.motor_command`` from each cell's d- and e-weighted mean openings instead of d and e,
     on sequences of per-orientation maps with a lane axis.
 
@@ -106,6 +107,9 @@ def command_from_openings(retina, c, o_left, o_right, membership, strength, conf
         footprint test of one command ``test(retina, command, config, seen) -> bool`` on whatever
         ``retina`` is (``tectum.height.clear`` reads two sheets): the averaged command if it passes,
         else the region's strongest cell if it passes, else not valid.
+      region: the chosen region's firing ``c * membership`` when the caller has it otherwise (the height
+        reflex mixes each slice's own, ``tectum.height``); default ``c * membership``. ``c`` is then
+        read only by the fit's fallback regions.
     Returns:
       ``GraspCommand`` with leaves ``[*lanes]``.
     """
@@ -118,7 +122,9 @@ def command_from_openings(retina, c, o_left, o_right, membership, strength, conf
     qx = (jnp.arange(w, dtype=jnp.float32) + 0.5).reshape((1, w) + lanes)
     qy = (jnp.arange(h, dtype=jnp.float32) + 0.5).reshape((h, 1) + lanes)
     half_l = config.finger_length / 2
-    region = jax.lax.optimization_barrier(tuple(ck * mk for ck, mk in zip(c, membership)))
+    if region is None:
+        region = tuple(ck * mk for ck, mk in zip(c, membership))
+    region = jax.lax.optimization_barrier(tuple(region))
     shift = [ol - orr for ol, orr in zip(o_left, o_right)]
     held = [2 * (ol + orr) - config.max_opening for ol, orr in zip(o_left, o_right)]
     shift, held = jax.lax.optimization_barrier((shift, held))

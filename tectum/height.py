@@ -33,10 +33,19 @@ tempered softmax picks the grasp height: slice ``s`` competes with its strongest
 biased by ``exp(-bias_height * (z_s - z_0) / finger_depth)``: an awkwardness bias, as the paper's for
 the arm, that prefers the lower grasp (more finger on the object, less torque) when two slices see the
 same grasp. The motor stage (``command_from_openings``) reads the slices' maps mixed by those weights;
-``z`` is the weighted mean slice height, and its veto checks the hand against both sheets mixed alike
-(``clear``: fingers and palm off the obstacle sheet and off unknown squares, which count as unseen for
-``tectum.hand.sound``, as does everything beyond the map; slot holding grip sheet). Flat objects lower than
-``floor + grip`` never excite class a: the command is declined (``valid=False``).
+``z`` is the weighted mean slice height.
+
+The hand at ``z`` (``ReflexConfig.fit``, the default, as the darkness reflex's): the darkness reflex's
+fit by negative information (``tectum.fit.choose``: stand-off, centring, opening, its fallback
+candidates) on the obstacle sheet of the slice the command was chosen at (the largest slice weight,
+per map), coverage above ``z_s``, with unknown squares unseen. For this purpose that sheet is a
+darkness retina: the slot must hold object above ``z``, a finger that goes down to ``z`` must find
+nothing above ``z`` under it, and the palm likewise (conservatively: the palm stops higher). The fit's
+fallback regions read the slices' class c mixed by the slice weights. With ``fit=False``: the
+footprint veto on both sheets mixed alike (``clear``: fingers and palm off the obstacle sheet and off
+unknown squares, which count as unseen for ``tectum.hand.sound``, as does everything beyond the map;
+slot holding grip sheet). Flat objects lower than ``floor + grip`` never excite class a: the command
+is declined (``valid=False``).
 
 Input, in one of two forms (both read into the same sheets, then one program):
 
@@ -45,8 +54,8 @@ Input, in one of two forms (both read into the same sheets, then one program):
             what the sheets are. A depth camera gives it from its pixels (``tectum.sim.camera.coverage``),
             a scene from its bodies (``tectum.sim.heights.coverage``). On prisms standing on the table
             and taller than ``floor + grip`` the lowest slice's two sheets are then the darkness retina
-            itself, so the height reflex's (x, y, theta, width) are the darkness reflex's (with the same
-            veto, ``fit=False``; ``tests/test_height.py``).
+            itself, so the height reflex's (x, y, theta, width) are the darkness reflex's (both with
+            the fit, or both with the veto, ``fit=False``; ``tests/test_height.py``).
   height map ``reflex_height``: ``[..., H, W]`` mean heights, read as coverage by a model
             (``coverage_of_map``). A square's mean height does not say how much of it is above ``z``.
             Our model: a square holds at most two surfaces, the highest and the lowest of its 3 x 3
@@ -96,7 +105,8 @@ class HeightCommand(NamedTuple):
 class HeightConfig:
     """The height reflex: the darkness reflex's config and the slices.
 
-    reflex: ``ReflexConfig`` (the hand, the kernels, gains; shared with the darkness reflex).
+    reflex: ``ReflexConfig`` (the hand, the kernels, gains, ``fit``: the fit, default, or the footprint
+      veto; shared with the darkness reflex).
     Static:
       n_slices: grasp heights ``z_s = floor + s * finger_depth / 2``, ``s < n_slices``.
       floor: the lowest fingertip height, cm (the sim stops its fingertips 0.3 cm above the table).
@@ -298,11 +308,17 @@ def _stages(above, config: HeightConfig):
 
         region = tuple(mix(ck * mk) for ck, mk in zip(c, membership))
         o_left, o_right = tuple(map(mix, o_left)), tuple(map(mix, o_right))
-        sheets = (mix(grip_l), mix(obstacle_l))
         strength = jnp.sum(strength.reshape(s, n) * weight, 0)
     with jax.named_scope("motor_command"):
-        cmd = command_from_openings(sheets, region, o_left, o_right, (1.0,) * len(c), strength, rc,
-                                    known, clear)
+        if rc.veto and rc.fit:  # the fit on the chosen slice's obstacle sheet: coverage above its z_s
+            chosen = jnp.argmax(weight, 0)  # [L]
+            per_slice = obstacle_l.reshape(obstacle_l.shape[:2] + (s, n))
+            retina = jnp.take_along_axis(per_slice, chosen[None, None, None], axis=2)[:, :, 0]
+            cmd = command_from_openings(retina, tuple(map(mix, c)), o_left, o_right, None, strength, rc,
+                                        known, region=region)
+        else:  # the footprint veto on both sheets, mixed
+            cmd = command_from_openings((mix(grip_l), mix(obstacle_l)), region, o_left, o_right,
+                                        (1.0,) * len(c), strength, rc, known, clear)
     z = jnp.sum(weight * levels[:, None], 0)
     valid = cmd.valid & (strength > rc.min_strength)
     command = HeightCommand(cmd.x, cmd.y, cmd.theta, cmd.width, z, strength, valid)

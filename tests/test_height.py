@@ -69,24 +69,27 @@ def test_true_sheets_of_a_stack_are_its_silhouette_then_its_top():
 def test_height_reflex_gives_the_darkness_command_on_standing_prisms():
     """Prisms standing on the table, every object 4-10 cm tall (``bench._heights.standing_prisms``: the
     single graspable families, two and three objects; 66 scenes): on their exact coverage the lowest
-    slice's sheets are the darkness retina, so the height reflex gives the command of the darkness
-    reflex with the same veto (``fit=False``: the height reflex has no fit) on at least the issue's 98%.
-    Measured: 66/66 here, 264/264 over seeds 21-24, 263/264 at seed 100 (24 a family). Read from the
-    mean-height map (the two-level model): 64/66 here, 258/264 over seeds 21-24, 259/264 at seed 100:
-    the map does not say how much of a square a thin bar covers where no square shows its top whole.
-    Against the default darkness reflex (fit on) 1/66: the fit moves the hand. docs/measurements.md."""
+    slice's sheets are the darkness retina, so the height reflex gives the darkness reflex's command on
+    at least the issue's 98%: with the fit (both defaults: the height reflex fits the hand on the chosen
+    slice's coverage above ``z``) and with the footprint veto (``fit=False`` for both). Read from the
+    mean-height map (the two-level model) at least 95%: the map does not say how much of a square a
+    thin bar covers where no square shows its top whole. Counts: docs/measurements.md."""
     pairs = _heights.standing_prisms(6, seed=21)
     r = np.stack([p[1] for p in pairs]).astype(np.float32)
-    d = tectum.reflex(r, CFG.reflex.replace(fit=False))
-    h = height.reflex_coverage(np.stack([heights.coverage(b) for b, _ in pairs]))
-    same = _heights.same_command(d, h)
-    assert same.mean() >= 0.98, f"{same.sum()} of {len(same)}"
-    # The lowest slice wins where it sees the same grasp; a higher one only where it frees the fingers
-    # of a neighbour lower than itself (an object 4-4.5 cm tall is no obstacle at z = 4.5).
-    low = np.abs(np.asarray(h.z) - CFG.levels[0]) < 1e-3
-    assert low[np.asarray(h.valid)].mean() >= 0.9
-    hm = tectum.reflex_height(np.stack([heights.height_map(b) for b, _ in pairs]))
-    assert _heights.same_command(d, hm).mean() >= 0.95  # the mean-height map's reading: 64/66
+    cov = np.stack([heights.coverage(b) for b, _ in pairs])
+    for fit in (True, False):
+        cfg = CFG.replace(reflex=CFG.reflex.replace(fit=fit))
+        d = tectum.reflex(r, cfg.reflex)
+        h = height.reflex_coverage(cov, cfg)
+        same = _heights.same_command(d, h)
+        assert same.mean() >= 0.98, f"fit={fit}: {same.sum()} of {len(same)}"
+        # The lowest slice wins where it sees the same grasp; a higher one only where it frees the
+        # fingers of a neighbour lower than itself (an object 4-4.5 cm tall is no obstacle at z = 4.5).
+        low = np.abs(np.asarray(h.z) - CFG.levels[0]) < 1e-3
+        assert low[np.asarray(h.valid)].mean() >= 0.9
+        if fit:  # the map's reading, through the same program
+            hm = tectum.reflex_height(np.stack([heights.height_map(b) for b, _ in pairs]), cfg)
+            assert _heights.same_command(d, hm).mean() >= 0.95
 
 
 def test_coverage_of_bodies_and_of_their_height_map():
