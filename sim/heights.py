@@ -178,15 +178,27 @@ def true_sheets(bodies: Sequence[Body], z: float, grip: float, shape=(50, 50)):
 
 def sound(scene: HeightScene, command, config=None) -> bool:
     """Whether a ``tectum.HeightCommand`` is sound in 3-D on the scene's true bodies: valid, finite,
-    ``z >= 0``, and ``tectum.height.clear`` on the exact sheets at its ``z`` (fingers and palm off every
-    body taller than ``z``, the slot holding a body that reaches ``grip`` above ``z``)."""
-    import jax.numpy as jnp
+    ``z >= 0``, and CONVENTIONS.md's reading on the true shapes at its ``z`` (exact areas,
+    ``tectum.sim.objects.sound_on_shape``, not the retina's squares, as the darkness reflex's fitted
+    commands are judged): fingers and palm on the union of the bodies taller than ``z``, the slot and
+    its inner half on the union of those reaching ``grip`` above ``z``. (Judged on that union alone
+    the slot reads at least as much, the fingers the same; on the other alone the fingers read at most
+    as much: both verdicts together are exactly that reading.)"""
+    import shapely
 
-    from tectum.height import HeightConfig, clear
+    from tectum.height import HeightConfig
+
+    from .objects import sound_on_shape
 
     config = HeightConfig() if config is None else config
     z = float(command.z)
     if not (bool(command.valid) and math.isfinite(z) and z >= 0):
         return False
-    sheets = tuple(jnp.asarray(s, jnp.float32) for s in true_sheets(scene.bodies, z, config.grip, scene.height.shape))
-    return bool(clear(sheets, command, config.reflex))
+    hand = config.reflex.hand
+    row = np.array([[float(command.x), float(command.y), float(command.theta), float(command.width)]])
+
+    def verdict(above):
+        geom = shapely.union_all([shapely.Polygon(b.polygon) for b in scene.bodies if b.top > above])
+        return bool(sound_on_shape(geom, row, retina_shape=scene.height.shape, max_opening=hand.max_opening,
+                                   finger_length=hand.finger_length, finger_width=hand.finger_width).sound[0])
+    return verdict(z) and verdict(z + config.grip)
