@@ -66,7 +66,8 @@ def test_reflex_from_the_camera_decides_alike_and_grasps_soundly():
     same command on 94 of 96 (97.9%), the same decision and a sound camera grasp on 96 of 96; from the
     camera's mean-height map against the exact height map 93 of 96. Before the footprints were split
     among squares and widened over hidden strips, and with the trial world's boxes rendered, 44 of 48
-    (height maps). docs/measurements.md."""
+    (height maps). Those counts are with the footprint veto; with the fit (the default) these 12 agree
+    on 12, every camera grasp sound on the true shapes at its z. docs/measurements.md."""
     sc = [s for f in ("stacked", "mixed", "prisms", "tall") for s in heights.generate_heights(f, 3, seed=9)]
     seen = np.stack([camera.observe_coverage(s) for s in sc])
     exact = tectum.height.reflex_coverage(np.stack([heights.coverage(s.bodies) for s in sc]))
