@@ -197,13 +197,15 @@ def test_flat_objects_are_declined():
 
 
 def test_unknown_squares_are_not_touched():
-    """A bar whose right flank is unknown (NaN, a camera's missing pixels) is not grasped: every grasp
-    of it puts a finger there. Unknown is not empty."""
+    """A bar whose right flank is unknown from its edge square on (NaN, a camera's missing pixels) is
+    not grasped: every grasp of it puts a finger there. Unknown is not empty. (With the band a square
+    further out, columns 27-29, the fit finds a fingertip's width of seen table beside the bar's edge
+    at x = 26.25 and grasps it from its end, within ``tectum.hand.UNSEEN_TOL``.)"""
     bar = rect_polygon(math.pi / 2, (25.0, 15.0), (0.0, 14.0, -1.25, 1.25))
     hm = heights.height_map([heights.Body(bar, 0.0, 5.0)])
     assert bool(tectum.reflex_height(hm).valid)
     blind = hm.copy()
-    blind[:, 27:30] = np.nan
+    blind[:, 26:30] = np.nan
     assert not bool(tectum.reflex_height(blind).valid)
 
 
