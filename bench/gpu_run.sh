@@ -10,7 +10,8 @@
 # Stages (each under `timeout`; each program rewrites its JSON as it goes, so a cut stage keeps what
 # it finished):
 #   setup    always first: installs the wheels in .whl/ (mujoco-core, mujoco-mjx and their pure-Python
-#            needs; shared/notes/GPU.md) into $SITE, and the project (non-editable) into $PKG, so that
+#            needs; shared/notes/GPU.md; and shapely, which bench.success's soundness on the true
+#            polygons imports: the H200 run of 2026-12-17 stopped there without it) into $SITE, and the project (non-editable) into $PKG, so that
 #            `tectum.sim` is the repo's sim/ as pyproject's package-dir says. Programs run from a
 #            scratch folder with PYTHONPATH=$PKG:$SITE:<repo>, so the checkout's own tectum/ (which has
 #            no sim/) never shadows the installed one; bench/ and tests/ come from the checkout.
