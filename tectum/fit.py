@@ -410,7 +410,8 @@ def choose(averaged, best, others, retina, config, seen=None, test=None):
         by_turn = jax.tree_util.tree_map(  # exactly the averaged command at step 0
             lambda a, b: jnp.where(i == 0, a, b), averaged,
             turned(averaged, turns[jnp.minimum(i, n_turn - 1)], config.finger_length))
-        r, t = jnp.maximum(i - n_turn, 0) % n_reg, jnp.maximum(i - n_turn, 0) // n_reg
+        k = jnp.maximum(i - n_turn, 0)  # the regional steps' count
+        r, t = k % n_reg, k // n_reg
         region = jax.tree_util.tree_map(lambda v: v[r], regs)
         by_region = jax.tree_util.tree_map(  # exactly the region's command while t == 0
             lambda a, b: jnp.where(t == 0, a, b), region, turned(region, region_turns[t], config.finger_length))

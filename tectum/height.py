@@ -199,7 +199,15 @@ def coverage_levels(config: HeightConfig = HeightConfig()) -> tuple[float, ...]:
 
 
 def _level_index(config, z):
-    return min(range(len(coverage_levels(config))), key=lambda k: abs(coverage_levels(config)[k] - z))
+    levels = coverage_levels(config)
+    return min(range(len(levels)), key=lambda k: abs(levels[k] - z))
+
+
+def _map_coverage(height, config):
+    """The two-level reading of a mean-height map ``[H, W, *lanes]``: a tuple of maps like it, one per
+    height of ``coverage_levels``; unknown squares NaN."""
+    h, lo, hi, known = _levels_around(jnp.asarray(height, jnp.float32))
+    return tuple(jnp.where(known, _above(h, lo, hi, z), jnp.nan) for z in coverage_levels(config))
 
 
 def coverage_of_map(height_map, config: HeightConfig = HeightConfig()) -> jnp.ndarray:
@@ -209,8 +217,7 @@ def coverage_of_map(height_map, config: HeightConfig = HeightConfig()) -> jnp.nd
     no square of a neighbourhood shows an object's top (a thin bar) or three levels meet."""
     hm = jnp.asarray(height_map, jnp.float32)
     x = jnp.moveaxis(hm.reshape((-1,) + hm.shape[-2:]), 0, -1)  # [H, W, N]
-    h, lo, hi, known = _levels_around(x)
-    cov = jnp.stack([jnp.where(known, _above(h, lo, hi, z), jnp.nan) for z in coverage_levels(config)])
+    cov = jnp.stack(_map_coverage(x, config))
     return jnp.moveaxis(cov, -1, 0).reshape(hm.shape[:-2] + cov.shape[:3])
 
 
@@ -231,9 +238,7 @@ def height_slices(height, config: HeightConfig = HeightConfig()):
     """The slices' two sheets of a mean-height map ``[H, W, *lanes]``, ``(grip, obstacle)``, each a
     tuple of ``n_slices`` maps ``[H, W, *lanes]`` (the two-level reading, ``coverage_of_map``).
     Unknown squares hold nothing to grip and are an obstacle."""
-    h, lo, hi, known = _levels_around(jnp.asarray(height, jnp.float32))
-    above = tuple(jnp.where(known, _above(h, lo, hi, z), jnp.nan) for z in coverage_levels(config))
-    return _sheets(above, config)[:2]
+    return _sheets(_map_coverage(height, config), config)[:2]
 
 
 def coverage_slices(coverage, config: HeightConfig = HeightConfig()):
