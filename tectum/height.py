@@ -72,6 +72,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 from typing import Any, NamedTuple
 
 import jax
@@ -81,7 +82,7 @@ from tectum._lanes import command_from_openings, orient_finger_room, orient_sele
 from tectum._numerics import padded, shifted_sum
 from tectum.config import ReflexConfig
 from tectum.detectors import fire, kernel_radius, tap_program
-from tectum.hand import sound
+from tectum.hand import INNER_MIN, PALM_TOL, UNSEEN_TOL, footprint, sound
 from tectum.reflex import over_lanes
 
 __all__ = ["HeightConfig", "HeightCommand", "HeightSheets", "occupancy", "coverage_levels", "coverage_of_map",
@@ -119,11 +120,16 @@ class HeightConfig:
     n_slices: int = dataclasses.field(default=3, metadata=dict(static=True))
     floor: float = dataclasses.field(default=0.5, metadata=dict(static=True))
     grip: float = dataclasses.field(default=1.0, metadata=dict(static=True))
+    palm_gap: float = dataclasses.field(default=0.45, metadata=dict(static=True))
+    raise_step: float = dataclasses.field(default=1.0, metadata=dict(static=True))
+    raise_to: float = dataclasses.field(default=10.5, metadata=dict(static=True))
     bias_height: Any = 0.2
 
     def __post_init__(self):
         if self.n_slices < 1 or not self.floor >= 0 or not self.grip > 0:
             raise ValueError("n_slices >= 1, floor >= 0 and grip > 0 are required")
+        if not self.palm_gap >= 0 or not self.raise_step > 0:
+            raise ValueError("palm_gap >= 0 and raise_step > 0 are required")
 
     @property
     def finger_depth(self) -> float:
@@ -134,6 +140,13 @@ class HeightConfig:
     def levels(self) -> tuple[float, ...]:
         """The slices' grasp heights ``z_s``, cm."""
         return tuple(self.floor + s * self.finger_depth / 2 for s in range(self.n_slices))
+
+    @property
+    def raised(self) -> tuple[float, ...]:
+        """The grasp heights above the lowest slice that a command may be raised to (``raise_step``
+        apart, up to ``raise_to``), cm; empty when ``raise_to`` is below the first of them."""
+        n = int(math.floor((self.raise_to - self.floor) / self.raise_step + 1e-6))
+        return tuple(self.floor + k * self.raise_step for k in range(1, n + 1))
 
     def replace(self, **changes) -> "HeightConfig":
         return dataclasses.replace(self, **changes)
@@ -192,7 +205,8 @@ def coverage_levels(config: HeightConfig = HeightConfig()) -> tuple[float, ...]:
     height ``z_s`` (its obstacle sheet) and ``z_s + grip`` (its grip sheet); ``(0.5, 1.5, 2.5, 3.5,
     4.5, 5.5)`` for the default slices. The layout of ``reflex_coverage``'s input."""
     out = []
-    for z in sorted(config.levels + tuple(z + config.grip for z in config.levels)):
+    reach = tuple(z + config.finger_depth for z in config.raised)
+    for z in sorted(config.levels + tuple(z + config.grip for z in config.levels) + reach):
         if not out or z - out[-1] > 1e-6:
             out.append(z)
     return tuple(out)
@@ -314,20 +328,95 @@ def _stages(above, config: HeightConfig):
         region = tuple(mix(ck * mk) for ck, mk in zip(c, membership))
         o_left, o_right = tuple(map(mix, o_left)), tuple(map(mix, o_right))
         strength = jnp.sum(strength.reshape(s, n) * weight, 0)
+    chosen = jnp.argmax(weight, 0)  # [L]: the slice the command is chosen at
     with jax.named_scope("motor_command"):
         if rc.veto and rc.fit:  # the fit on the chosen slice's obstacle sheet: coverage above its z_s
-            chosen = jnp.argmax(weight, 0)  # [L]
             per_slice = obstacle_l.reshape(obstacle_l.shape[:2] + (s, n))
             retina = jnp.take_along_axis(per_slice, chosen[None, None, None], axis=2)[:, :, 0]
             cmd = command_from_openings(retina, tuple(map(mix, c)), o_left, o_right, None, strength, rc,
                                         known, region=region)
+            cmd = _palm_gap(retina, cmd, config, known)
         else:  # the footprint veto on both sheets, mixed
             cmd = command_from_openings((mix(grip_l), mix(obstacle_l)), region, o_left, o_right,
                                         (1.0,) * len(c), strength, rc, known, clear)
-    z = jnp.sum(weight * levels[:, None], 0)
+    with jax.named_scope("grasp_height"):
+        z = _raise(above, known, cmd, jnp.sum(weight * levels[:, None], 0), chosen, config)
     valid = cmd.valid & (strength > rc.min_strength)
     command = HeightCommand(cmd.x, cmd.y, cmd.theta, cmd.width, z, strength, valid)
     return (grip, obstacle, c, weight), command
+
+
+def _per_lane(f, *maps_and_leaves):
+    """``f`` of one lane: maps ``[H, W, L]`` and command-like leaves ``[L]``, vmapped over ``L``."""
+    axes = tuple(2 if getattr(a, "ndim", 0) == 3 else 0 for a in jax.tree_util.tree_leaves(maps_and_leaves))
+    treedef = jax.tree_util.tree_structure(maps_and_leaves)
+    return jax.vmap(lambda *xs: f(*jax.tree_util.tree_unflatten(treedef, xs)), in_axes=axes)(
+        *jax.tree_util.tree_leaves(maps_and_leaves))
+
+
+def _along(command, ds):
+    """``command`` with its palm moved ``ds`` along its approach ``theta``."""
+    return command._replace(x=command.x + ds * jnp.cos(command.theta), y=command.y + ds * jnp.sin(command.theta))
+
+
+def _palm_gap(obstacle, command, config: HeightConfig, known):
+    """The palm stood back ``config.palm_gap`` (cm) along the approach where the chosen slice's
+    obstacle sheet ``[H, W, L]`` shows object under the palm or within ``palm_gap`` in front of it.
+
+    Why: the palm plate reaches as low as the fingertips (``tectum.sim.world``), so anything taller
+    than ``z`` under it stops the descent. The fit (``tectum.fit``) allows the palm 5% of its area on
+    object (CONVENTIONS.md's reading), and its sub-square picture, a half-plane edge a square, cuts a
+    sharp corner short. On the height families (n = 64 a family, seed 0, native trials) 12 of the 18
+    grasps that failed where a sound one existed had the palm on a pointed bar's or a corner's tip (0.5
+    to 2% of its area on the true shape) and stopped on it; 0.125-0.25 cm back held 11 of them at
+    ``z = 0.5``, 0.5 cm back all 12 at every height tried (docs/measurements.md). The test reads the
+    retina's squares (``tectum.hand.footprint``: a partial square counts whole, so a corner inside it
+    is not missed). The stood-back hand is taken only if its palm (a new strip behind it) stays clear,
+    and the slot's inner half still holds ``tectum.hand.INNER_MIN``: its fingers lie where the palm and
+    the slot were. 0.45 cm: within the half-centimetre in which two commands are the same
+    (``bench._heights.SAME_POS``), so where the darkness reflex's palm is clear the two still agree."""
+    gap = config.palm_gap
+    if gap <= 0:
+        return command
+    hand = config.reflex.hand
+
+    def one(sheet, seen, cmd):
+        near = footprint(sheet, _along(cmd, gap), hand, seen).palm > 1e-3
+        back = _along(cmd, -gap)
+        f = footprint(sheet, back, hand, seen)
+        ok = (f.palm <= PALM_TOL) & (f.unseen <= UNSEEN_TOL) & (f.inner >= INNER_MIN)
+        take = near & ok & cmd.valid
+        return jax.tree_util.tree_map(lambda a, b: jnp.where(take, b, a), cmd, back)
+    return _per_lane(one, obstacle, known, command)
+
+
+def _raise(above, known, command, z, chosen, config: HeightConfig):
+    """The grasp height: the slices' ``z`` (their weighted mean), raised to the highest of
+    ``config.raised`` at which the part in the slot still reaches the fingers' top (``z' +
+    finger_depth``) on at least half the slot area it fills at the chosen slice's grip height.
+
+    Why: a tall object held low turns about the fingers and lifts its far side last; held near its
+    top, its centre of mass hangs below the grip. On the height families (n = 64, seed 0, native),
+    the 4 lobed blobs 9-14 cm tall held by their tongue at ``z = 0.5`` rose 3.8-4.1 cm (under the
+    5 cm of a success) turning; at ``z = top - 4.5`` 3 of them held. Raising never puts a finger or the
+    palm on anything: what stands above ``z'`` stands above ``z`` (coverage only shrinks with height),
+    and the hand at ``z`` was clear. The slot is read on the retina's squares
+    (``tectum.hand.footprint``); ``above`` is the tuple of coverage maps ``[H, W, L]``."""
+    raised = config.raised
+    if not raised:
+        return z
+    hand = config.reflex.hand
+    at = lambda h: above[_level_index(config, h)]
+    grips = tuple(at(zs + config.grip) for zs in config.levels)
+    reach = tuple(at(h + config.finger_depth) for h in raised)
+
+    def one(grip, reach, seen, cmd, chosen):
+        slot = lambda m: footprint(jnp.clip(jnp.where(seen, m, 0.0), 0.0, 1.0), cmd, hand).slot
+        held = jnp.stack([slot(g) for g in grip])[chosen]
+        there = jnp.stack([slot(r) for r in reach]) >= 0.5 * held
+        return jnp.max(jnp.where(there, jnp.asarray(raised, jnp.float32), 0.0))
+    top = _per_lane(one, grips, reach, known, command, chosen)
+    return jnp.where(command.valid, jnp.maximum(z, top), z)
 
 
 def _command_lanes(*args):
