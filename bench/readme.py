@@ -140,7 +140,37 @@ def render() -> str:
         if r and r.get("compute"):  # the height reflex's runs (success_height_*) have a table of their own kind
             parts += ["", "**Grasp quality** (`python -m bench.success`): geometric soundness / trial success", "",
                       success_table(r)]
+    height = _load(HEIGHT_RUN)
+    if height and height.get("height_families"):
+        fams = " ".join(height["height_families"])
+        parts += ["", f"**Heights** (`python -m bench.success --height-families {fams} --n {height['n_per_family']} "
+                  f"--engine {height['engine']}`, `{HEIGHT_RUN}`): the height reflex on exact coverage, the darkness "
+                  "reflex on the silhouette and the exhaustive search at the slices' heights, on the same scenes; "
+                  "held where sound: over the scenes where the exhaustive search found a grasp sound in 3-D", "",
+                  height_table(height)]
     return "\n".join(parts)
+
+
+HEIGHT_RUN = "success_height_fit_n64.json"  # the height families' run the README shows
+
+
+def height_table(r):
+    """The height families of a ``bench.success --height-families`` run: valid / sound in 3-D / held /
+    held where sound, per family and method, and the issue's targets."""
+    rows = [f"{_where(r)}, {r['engine']} MuJoCo trials with the "
+            f"true heights, {r['n_per_family']} scenes a family, seed {r['seed']}.", "",
+            "| family | method | valid | sound in 3-D | held | held where sound |", "|---|---|---|---|---|---|"]
+    for fam, out in r["height_families"].items():
+        for m in ("height", "darkness", "exhaustive"):
+            v = out[m]
+            rows.append(f"| {fam} | {m} | {v['valid']:.3f} | {v['sound_3d']:.3f} | {v['success']:.3f} | "
+                        f"{'-' if v['held_where_sound'] is None else format(v['held_where_sound'], '.3f')} |")
+    t = r.get("height_targets") or {}
+    if t:
+        rows += ["", "Targets (issue 12): held where sound >= 0.95 on every family but flat (least: "
+                 f"{_fmt(t.get('held_where_sound_min'))}), flat declined >= 0.95 ({_fmt(t.get('flat_declined'))}), "
+                 f"stacked: the height reflex's held rate minus the darkness reflex's >= 0.30 ({_fmt(t.get('stacked_gain'))})."]
+    return "\n".join(rows)
 
 
 def main(argv=None):

@@ -33,7 +33,10 @@ tempered softmax picks the grasp height: slice ``s`` competes with its strongest
 biased by ``exp(-bias_height * (z_s - z_0) / finger_depth)``: an awkwardness bias, as the paper's for
 the arm, that prefers the lower grasp (more finger on the object, less torque) when two slices see the
 same grasp. The motor stage (``command_from_openings``) reads the slices' maps mixed by those weights;
-``z`` is the weighted mean slice height.
+``z`` is the weighted mean slice height, then raised (``_raise``, our choice) by whole ``raise_step``s
+(up to ``raise_to``) while the part in the slot still reaches the fingers' top: a tall object is held
+with the fingers' whole depth as high up as it allows, its centre of mass hanging below the grip
+rather than turning it out (raising never puts the hand on anything: coverage only shrinks upward).
 
 The hand at ``z`` (``ReflexConfig.fit``, the default, as the darkness reflex's): the darkness reflex's
 fit by negative information (``tectum.fit.choose``: stand-off, centring, opening, its fallback
@@ -41,7 +44,9 @@ candidates) on the obstacle sheet of the slice the command was chosen at (the la
 per map), coverage above ``z_s``, with unknown squares unseen. For this purpose that sheet is a
 darkness retina: the slot must hold object above ``z``, a finger that goes down to ``z`` must find
 nothing above ``z`` under it, and the palm likewise (conservatively: the palm stops higher). The fit's
-fallback regions read the slices' class c mixed by the slice weights. With ``fit=False``: the
+fallback regions read the slices' class c mixed by the slice weights. Then the palm stands back
+``palm_gap`` from what lies just before it (``_palm_gap``: the palm plate reaches the fingertips'
+height, and the fit allows it 5% of its area on object). With ``fit=False``: the
 footprint veto on both sheets mixed alike (``clear``: fingers and palm off the obstacle sheet and off
 unknown squares, which count as unseen for ``tectum.hand.sound``, as does everything beyond the map;
 slot holding grip sheet). Flat objects lower than ``floor + grip`` never excite class a: the command
@@ -87,7 +92,7 @@ from tectum.reflex import over_lanes
 
 __all__ = ["HeightConfig", "HeightCommand", "HeightSheets", "occupancy", "coverage_levels", "coverage_of_map",
            "height_slices", "coverage_slices", "tongue_and_bound", "clear", "reflex_height", "reflex_coverage",
-           "height_sheets"]
+           "height_sheets", "stand_back"]
 
 
 class HeightCommand(NamedTuple):
@@ -113,6 +118,9 @@ class HeightConfig:
       floor: the lowest fingertip height, cm (the sim stops its fingertips 0.3 cm above the table).
       grip: the least object height above the fingertips worth closing on, cm (less is a pinch on a
         sliver; flat objects below ``floor + grip`` are declined).
+      palm_gap: how far the fitted palm stands back from object just before it, cm (``_palm_gap``; 0: not).
+      raise_step, raise_to: the grasp heights a command may be raised to, ``floor + k raise_step`` up
+        to ``raise_to`` cm (``_raise``; ``raise_to < floor + raise_step``: never raised).
     Traced:
       bias_height: awkwardness cost of grasping one finger depth higher (favours low grasps on ties).
     """
@@ -201,9 +209,10 @@ def occupancy(height, z: float) -> jnp.ndarray:
 
 
 def coverage_levels(config: HeightConfig = HeightConfig()) -> tuple[float, ...]:
-    """The heights (cm, ascending) at which the slices read a square's coverage: every slice's grasp
-    height ``z_s`` (its obstacle sheet) and ``z_s + grip`` (its grip sheet); ``(0.5, 1.5, 2.5, 3.5,
-    4.5, 5.5)`` for the default slices. The layout of ``reflex_coverage``'s input."""
+    """The heights (cm, ascending) at which the reflex reads a square's coverage: every slice's grasp
+    height ``z_s`` (its obstacle sheet) and ``z_s + grip`` (its grip sheet), and the fingers' top
+    ``z' + finger_depth`` at every raised height ``z'`` (``HeightConfig.raised``); ``0.5, 1.5, ..., 14.5``
+    (15) for the default config. The layout of ``reflex_coverage``'s input."""
     out = []
     reach = tuple(z + config.finger_depth for z in config.raised)
     for z in sorted(config.levels + tuple(z + config.grip for z in config.levels) + reach):
@@ -388,6 +397,25 @@ def _palm_gap(obstacle, command, config: HeightConfig, known):
         take = near & ok & cmd.valid
         return jax.tree_util.tree_map(lambda a, b: jnp.where(take, b, a), cmd, back)
     return _per_lane(one, obstacle, known, command)
+
+
+@jax.jit
+def _stand_back(retina, command, seen, config):
+    flat = lambda a: jnp.moveaxis(a.reshape((-1,) + a.shape[-2:]), 0, -1)
+    leaves = jax.tree_util.tree_map(lambda v: jnp.asarray(v).reshape(-1), command)
+    out = _palm_gap(flat(retina), leaves, config, flat(seen))
+    return jax.tree_util.tree_map(lambda v, like: v.reshape(jnp.shape(like)), out, command)
+
+
+def stand_back(retina, command, config: HeightConfig | ReflexConfig = HeightConfig(), seen=None):
+    """The height reflex's palm gap (``_palm_gap``) applied to any command on a darkness retina
+    ``[..., H, W]`` (or an obstacle sheet), ``command`` leaves ``[...]`` (a ``GraspCommand`` or
+    ``HeightCommand``); ``seen`` bool like the retina (default all). On standing prisms the height
+    reflex's command is the darkness reflex's followed by this (``tests/test_height.py``)."""
+    config = _config(config)
+    retina = _check(retina)
+    seen = jnp.ones(retina.shape, bool) if seen is None else jnp.broadcast_to(jnp.asarray(seen, bool), retina.shape)
+    return _stand_back(retina, command, seen, config)
 
 
 def _raise(above, known, command, z, chosen, config: HeightConfig):

@@ -81,12 +81,19 @@ def test_height_reflex_gives_the_darkness_command_on_standing_prisms():
         cfg = CFG.replace(reflex=CFG.reflex.replace(fit=fit))
         d = tectum.reflex(r, cfg.reflex)
         h = height.reflex_coverage(cov, cfg)
+        if fit:  # the fitted hand's palm stands back from what lies just before it (height._palm_gap)
+            d = height.stand_back(r, d, cfg)
         same = _heights.same_command(d, h)
         assert same.mean() >= 0.98, f"fit={fit}: {same.sum()} of {len(same)}"
-        # The lowest slice wins where it sees the same grasp; a higher one only where it frees the
-        # fingers of a neighbour lower than itself (an object 4-4.5 cm tall is no obstacle at z = 4.5).
-        low = np.abs(np.asarray(h.z) - CFG.levels[0]) < 1e-3
-        assert low[np.asarray(h.valid)].mean() >= 0.9
+        # The grasp height: the lowest slice, or raised (``height._raise``) by whole steps to where the
+        # fingers' depth still lies on the part: never above the tallest object's top.
+        z, valid = np.asarray(h.z), np.asarray(h.valid)
+        tallest = np.array([max(b.top for b in bodies) for bodies, _ in pairs])
+        steps = (z - CFG.levels[0]) / CFG.raise_step
+        assert np.all(np.abs(steps - np.round(steps))[valid] < 1e-3) and np.all(z[valid] >= CFG.levels[0] - 1e-3)
+        raised = valid & (z > CFG.levels[0] + 1e-3)
+        assert np.all(z[raised] + CFG.finger_depth <= tallest[raised] + 1e-3)
+        assert raised.mean() >= 0.5  # 4-10 cm prisms: most are held above the lowest slice
         if fit:  # the map's reading, through the same program
             hm = tectum.reflex_height(np.stack([heights.height_map(b) for b, _ in pairs]), cfg)
             assert _heights.same_command(d, hm).mean() >= 0.95
@@ -99,7 +106,7 @@ def test_coverage_of_bodies_and_of_their_height_map():
     bar = rect_polygon(0.7, (20.3, 18.9), (0.0, 12.0, -1.3, 1.3))
     bodies = [heights.Body(bar, 0.0, 3.0)]
     levels = height.coverage_levels(CFG)
-    assert levels == (0.5, 1.5, 2.5, 3.5, 4.5, 5.5)
+    assert levels == tuple(0.5 + k for k in range(15))  # slices, their grip heights, the raised heights' reach
     cov = heights.coverage(bodies)
     dark = rasterise([bar])
     for k, z in enumerate(levels):

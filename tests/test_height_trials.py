@@ -59,3 +59,32 @@ def test_mjx_agrees_with_native_on_stacked_and_standing_trials():
     mjx = trials.grasp_trials(objs, h, CFG, engine="mjx", levels=levels)
     assert np.mean(native.success == mjx.success) >= 7 / 8
     assert native.success.mean() >= 0.75
+
+
+# Pointed bars standing on the table on which the darkness reflex's fitted palm lands on the tip (the
+# height families, n = 64, seed 0: prisms 3, 5, 32 and tall 0; docs/measurements.md), (polygon, top).
+POINTED = [
+    ([[19.75, 32.196], [28.162, 34.746], [31.155, 37.683], [27.035, 38.462], [18.624, 35.912]], 9.2),
+    ([[26.726, 23.609], [31.612, 27.325], [33.794, 30.831], [29.833, 29.663], [24.948, 25.947]], 5.24),
+    ([[15.393, 33.776], [22.671, 32.434], [25.568, 33.004], [23.065, 34.57], [15.787, 35.912]], 8.8),
+    ([[11.169, 35.109], [16.409, 31.362], [19.668, 31.128], [18.393, 34.136], [13.153, 37.884]], 8.92),
+]
+
+
+def test_the_palm_stands_off_a_pointed_tip_and_the_grasp_holds():
+    """The palm plate reaches as low as the fingertips: the fit's 5% allowance under the palm (and its
+    sub-square picture, which cuts a sharp tip short) put the darkness reflex's palm on these tips, and
+    the descent stopped there; the height reflex stands its palm back (``HeightConfig.palm_gap``) and
+    holds all four, within half a centimetre of the darkness reflex's command."""
+    from bench._heights import same_command
+
+    sc = [heights.from_objects([type("O", (), {"polygons": [np.array(p)], "height": t})()]) for p, t in POINTED]
+    objs = [[b.polygon for b in s.bodies] for s in sc]
+    levels = [[(b.base, b.top) for b in s.bodies] for s in sc]
+    d = tectum.reflex(np.stack([s.retina for s in sc]).astype(np.float32))
+    h = tectum.reflex_height(np.stack([s.height for s in sc]))
+    assert same_command(d, h).all()
+    dark = trials.grasp_trials(objs, d, CFG, engine="native", levels=levels)
+    held = trials.grasp_trials(objs, h, CFG, engine="native", levels=levels)
+    assert dark.blocked.sum() >= 3 and not dark.success.any()
+    assert held.success.all() and not held.blocked.any()
