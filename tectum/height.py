@@ -418,6 +418,26 @@ def stand_back(retina, command, config: HeightConfig | ReflexConfig = HeightConf
     return _stand_back(retina, command, seen, config)
 
 
+_SLOT_POINTS = 10  # samples a side of the slot for ``_raise``'s reading (a half-or-not test, not a veto)
+
+
+def _slot_reading(maps, seen, command, hand):
+    """The mean of each of ``maps`` (``[H, W]`` each, coverage) over the slot of ``command``, sampled at
+    ``_SLOT_POINTS`` x ``_SLOT_POINTS`` points (the same points for every map; unseen squares and squares
+    beyond the map read 0): ``[len(maps)]``. Coarser than ``tectum.hand.footprint`` (1/8 square), and
+    one set of indices for all maps: the raise reads 13 levels a command."""
+    h, w = seen.shape
+    f = (jnp.arange(_SLOT_POINTS, dtype=jnp.float32) + 0.5) / _SLOT_POINTS
+    ss = hand.finger_length * f[:, None]
+    tt = (f[None, :] - 0.5) * jnp.clip(command.width, 0.0, hand.max_opening)
+    c, sn = jnp.cos(command.theta), jnp.sin(command.theta)
+    px, py = command.x + ss * c - tt * sn, command.y + ss * sn + tt * c
+    i, j = jnp.floor(py).astype(jnp.int32), jnp.floor(px).astype(jnp.int32)
+    ic, jc = jnp.clip(i, 0, h - 1), jnp.clip(j, 0, w - 1)
+    ok = (i >= 0) & (i < h) & (j >= 0) & (j < w) & seen[ic, jc]
+    return jnp.stack([jnp.mean(jnp.where(ok, jnp.clip(m[ic, jc], 0.0, 1.0), 0.0)) for m in maps])
+
+
 def _raise(above, known, command, z, chosen, config: HeightConfig):
     """The grasp height: the slices' ``z`` (their weighted mean), raised to the highest of
     ``config.raised`` at which the part in the slot still reaches the fingers' top (``z' +
@@ -428,8 +448,8 @@ def _raise(above, known, command, z, chosen, config: HeightConfig):
     the 4 lobed blobs 9-14 cm tall held by their tongue at ``z = 0.5`` rose 3.8-4.1 cm (under the
     5 cm of a success) turning; at ``z = top - 4.5`` 3 of them held. Raising never puts a finger or the
     palm on anything: what stands above ``z'`` stands above ``z`` (coverage only shrinks with height),
-    and the hand at ``z`` was clear. The slot is read on the retina's squares
-    (``tectum.hand.footprint``); ``above`` is the tuple of coverage maps ``[H, W, L]``."""
+    and the hand at ``z`` was clear. The slot is read on the retina's squares (``_slot_reading``);
+    ``above`` is the tuple of coverage maps ``[H, W, L]``."""
     raised = config.raised
     if not raised:
         return z
@@ -439,9 +459,9 @@ def _raise(above, known, command, z, chosen, config: HeightConfig):
     reach = tuple(at(h + config.finger_depth) for h in raised)
 
     def one(grip, reach, seen, cmd, chosen):
-        slot = lambda m: footprint(jnp.clip(jnp.where(seen, m, 0.0), 0.0, 1.0), cmd, hand).slot
-        held = jnp.stack([slot(g) for g in grip])[chosen]
-        there = jnp.stack([slot(r) for r in reach]) >= 0.5 * held
+        read = _slot_reading(grip + reach, seen, cmd, hand)
+        held = read[:len(grip)][chosen]
+        there = read[len(grip):] >= 0.5 * held
         return jnp.max(jnp.where(there, jnp.asarray(raised, jnp.float32), 0.0))
     top = _per_lane(one, grips, reach, known, command, chosen)
     return jnp.where(command.valid, jnp.maximum(z, top), z)
