@@ -82,7 +82,7 @@ from tectum._numerics import padded, shifted_sum
 from tectum.config import ReflexConfig
 from tectum.detectors import fire, kernel_radius, tap_program
 from tectum.hand import sound
-from tectum.reflex import over_lanes
+from tectum.reflex import over_lanes, run_bucketed
 
 __all__ = ["HeightConfig", "HeightCommand", "HeightSheets", "occupancy", "coverage_levels", "coverage_of_map",
            "height_slices", "coverage_slices", "tongue_and_bound", "clear", "reflex_height", "reflex_coverage",
@@ -400,7 +400,7 @@ def reflex_height(height_map, config: HeightConfig | ReflexConfig = HeightConfig
       ValueError, TypeError: at trace time, for a map of the wrong rank or dtype, or a wrong config.
     """
     config = _config(config)
-    return _reflex_coverage(_coverage_of_map(_check(height_map), config), config)
+    return run_bucketed(lambda h: _reflex_coverage(_coverage_of_map(h, config), config), (_check(height_map),), 2)
 
 
 def reflex_coverage(coverage, config: HeightConfig | ReflexConfig = HeightConfig()) -> HeightCommand:
@@ -418,7 +418,7 @@ def reflex_coverage(coverage, config: HeightConfig | ReflexConfig = HeightConfig
       ValueError, TypeError: at trace time, for an input of the wrong shape or dtype, or a wrong config.
     """
     config = _config(config)
-    return _reflex_coverage(_check_coverage(coverage, config), config)
+    return run_bucketed(lambda c: _reflex_coverage(c, config), (_check_coverage(coverage, config),), 3)
 
 
 @jax.jit

@@ -149,6 +149,36 @@ def _lift(fn, retina, seen, config):
     return jax.tree_util.tree_map(lambda v: v.reshape(batch + v.shape[1:]), out)
 
 
+BUCKET = 32  # batches run padded to a power of two up to BUCKET scenes, above it to a multiple of it
+
+
+def bucket(n: int) -> int:
+    """The batch size that the compiled program for a batch of ``n`` scenes has: the next power of two
+    up to ``BUCKET`` (1, 2, 4, 8, 16, 32), above it the next multiple of ``BUCKET``. Batches of 12, 13
+    and 16 scenes share one program instead of compiling three (20-30 s each on 2 CPU cores); the
+    padding costs at most 2x at a batch of a few scenes, and nothing above ``BUCKET`` on the CPU, whose
+    passes are ``LANE_CHUNK`` = ``BUCKET`` retinas anyway."""
+    if n <= 1:
+        return max(n, 0)
+    return 1 << (n - 1).bit_length() if n <= BUCKET else -(-n // BUCKET) * BUCKET
+
+
+def run_bucketed(program, arrays, rank: int, *static):
+    """``program(*flat, *static)`` on ``arrays`` (each ``[..., *core]``, ``core`` their last ``rank``
+    axes, one leading shape): flattened to ``[n, *core]`` and padded with zeros to ``bucket(n)`` (an
+    empty, unseen scene: not valid) outside the jitted program, so that batch shapes of one bucket
+    share one compiled program. Leaves ``[m, ...]`` come back ``[..., ...]``, padding dropped. Inside a
+    trace (a caller's ``jit``, ``grad`` or ``vmap``) nothing is padded: the caller compiles once."""
+    batch = arrays[0].shape[:arrays[0].ndim - rank]
+    flat = [a.reshape((-1,) + a.shape[a.ndim - rank:]) for a in arrays]
+    n = flat[0].shape[0]
+    m = n if any(isinstance(a, jax.core.Tracer) for a in flat) else bucket(n)
+    if m != n:
+        flat = [jnp.pad(a, [(0, m - n)] + [(0, 0)] * rank) for a in flat]
+    out = program(*flat, *static)
+    return jax.tree_util.tree_map(lambda v: v[:n].reshape(batch + v.shape[1:]), out)
+
+
 def _command_lanes(retina: jax.Array, seen: jax.Array, config: ReflexConfig) -> GraspCommand:
     return stages(retina, config, LANES, seen)[1]
 
@@ -277,19 +307,16 @@ def reflex(retina: jax.Array, config: ReflexConfig = ReflexConfig(), seen=None) 
       ValueError, TypeError: at trace time, for a retina of the wrong rank or dtype.
     """
     retina = check_retina(retina)
-    seen = check_seen(seen, retina)
-    # one program for every batch shape of the same size ((H, W) and (1, H, W) alike): the batch is
-    # flattened before the jitted program, not inside it
-    batch, flat = retina.shape[:-2], (-1,) + retina.shape[-2:]
-    out = batched_reflex(retina.reshape(flat), config, seen.reshape(flat))
-    return jax.tree_util.tree_map(lambda v: v.reshape(batch), out)
+    # one program for every batch shape of one bucket ((H, W), (1, H, W) and (3, 4, H, W) alike): the
+    # batch is flattened and padded before the jitted program, not inside it
+    return run_bucketed(lambda r, s: batched_reflex(r, config, s), (retina, check_seen(seen, retina)), 2)
 
 
 def sheets(retina: jax.Array, config: ReflexConfig = ReflexConfig(), seen=None) -> Sheets:
     """Every intermediate map of the reflex, for plots and analysis (see ``Sheets``; ``seen`` as for
     ``reflex``)."""
     retina = check_retina(retina)
-    return _sheets(retina, check_seen(seen, retina), config)
+    return run_bucketed(lambda r, s: _sheets(r, s, config), (retina, check_seen(seen, retina)), 2)
 
 
 def validate(retina) -> np.ndarray:

@@ -165,6 +165,17 @@ def test_second_call_does_not_recompile():
     n = batched_reflex._cache_size()
     tectum.reflex(paper.retina("fig6"), CFG.replace(inhibition=3.0, temperature=0.01))
     assert batched_reflex._cache_size() == n
+    tectum.reflex(np.stack([r] * 3), CFG)  # batches of one bucket share a program
+    n = batched_reflex._cache_size()
+    tectum.reflex(np.stack([r] * 4).reshape(2, 2, 50, 50), CFG)
+    assert batched_reflex._cache_size() == n
+
+
+def test_buckets_are_powers_of_two_then_multiples_of_a_pass():
+    from tectum.reflex import BUCKET, bucket
+    assert [bucket(n) for n in (0, 1, 2, 3, 5, 12, 16, 17, 32)] == [0, 1, 2, 4, 8, 16, 16, 32, 32]
+    assert [bucket(n) for n in (BUCKET + 1, 2 * BUCKET, 2 * BUCKET + 1)] == [2 * BUCKET, 2 * BUCKET, 3 * BUCKET]
+    assert all(n <= bucket(n) <= max(2 * n - 1, n + BUCKET - 1) for n in range(1, 300))
 
 
 def test_traced_parameters_sweep_is_a_vmap():
