@@ -149,16 +149,14 @@ _SHARDED = r"""
 import os, json, numpy as np, jax
 jax.config.update("jax_compilation_cache_dir", os.path.expanduser("~/.cache/tectum-jax"))
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+import sys
 import tectum
 from bench import _trials
 from tectum.sim.trials import TrialConfig
 cfg = TrialConfig()
 assert len(jax.devices()) == 2, jax.devices()
-sc = _trials.generate("bar", 4, seed=3)
-sc2 = _trials.generate("two", 4, seed=3)
-objs = [s.polygons for s in sc + sc2]
-cmd = tectum.reflex(np.stack([s.retina for s in sc + sc2]).astype(np.float32))
-cmd = jax.tree_util.tree_map(np.asarray, cmd)
+objs = [s.polygons for s in _trials.generate("bar", 4, seed=3) + _trials.generate("two", 4, seed=3)]
+cmd = tectum.GraspCommand(**{k: np.asarray(v) for k, v in json.loads(sys.argv[1]).items()})
 one = _trials.run(objs, cmd, cfg, devices=jax.devices()[:1])
 two = _trials.run(objs, cmd, cfg)
 print(json.dumps({"one": one.success.tolist(), "two": two.success.tolist(),
@@ -168,7 +166,13 @@ print(json.dumps({"one": one.success.tolist(), "two": two.success.tolist(),
 
 @pytest.mark.slow
 def test_mjx_batch_sharded_over_two_devices_matches_unsharded():
-    p = _run(["-c", _SHARDED], env={"XLA_FLAGS": "--xla_force_host_platform_device_count=2"})
+    # the reflex's commands come from this process (a program the suite compiles anyway), the
+    # trials run in a process with two host devices
+    from bench import _trials
+    sc = _trials.generate("bar", 4, seed=3) + _trials.generate("two", 4, seed=3)
+    cmd = tectum.reflex(np.stack([s.retina for s in sc]).astype(np.float32))
+    cmd = json.dumps({k: np.asarray(v).tolist() for k, v in cmd._asdict().items()})
+    p = _run(["-c", _SHARDED, cmd], env={"XLA_FLAGS": "--xla_force_host_platform_device_count=2"})
     r = json.loads(p.stdout.strip().splitlines()[-1])
     assert r["n"] == 8
     assert r["one"] == r["two"]
