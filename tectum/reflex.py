@@ -215,7 +215,7 @@ def lane_chunk(n: int, shape, backend: str) -> int:
     return -(-n // -(-n // most))
 
 
-def over_lanes(program, arrays, config, lanes_per_sheet: int = 1):
+def over_lanes(program, arrays, config, lanes_per_sheet: int = 1, bare: bool = False):
     """``program(*lanes, config)`` (leaves ``[N]``), each of ``lanes`` an ``[H, W, N]`` array, on
     ``arrays``: a tuple of ``[..., H, W]`` arrays of one shape (the retina, its seen mask), leaves
     shaped like their batch. The batching behind ``reflex`` and ``tectum.reflex_height``.
@@ -226,11 +226,16 @@ def over_lanes(program, arrays, config, lanes_per_sheet: int = 1):
     memory holds: a pass of at most ``LANE_CELLS`` lane cells (``lane_chunk``; without it the height
     reflex asked an H200 for 82 GiB at 65,536 maps). ``lanes_per_sheet``: lanes the program makes of
     each sheet (the height reflex: one per height slice), so that a chunk holds as many lanes as the
-    darkness reflex's. Padding sheets are zeros (an empty, unseen retina: not valid)."""
+    darkness reflex's. Padding sheets are zeros (an empty, unseen retina: not valid). ``bare``: the
+    program also takes ``[H, W]`` sheets with no lane axis; then large retinas on the CPU run one at a
+    time without one (``sheet_major``)."""
     batch = arrays[0].shape[:-2]
     flat = [a.reshape((-1,) + a.shape[-2:]) for a in arrays]
     n, (h, w) = flat[0].shape[0], flat[0].shape[1:]
     backend = jax.default_backend()
+    if bare and sheet_major((h, w), backend):
+        out = jax.lax.map(lambda xs: program(*xs, config), tuple(flat))
+        return jax.tree_util.tree_map(lambda v: v.reshape(batch), out)
     if backend in LANE_CHUNK:
         chunk = max(1, LANE_CHUNK[backend] // lanes_per_sheet)
     else:
@@ -250,33 +255,8 @@ def over_lanes(program, arrays, config, lanes_per_sheet: int = 1):
 def batched_reflex(retina: jax.Array, config: ReflexConfig, seen: jax.Array | None = None) -> GraspCommand:
     """The jitted batch program behind ``reflex``: ``retina [..., H, W]`` float32 (``check_retina``)
     and ``seen`` bool of the same shape (``check_seen``; None: all seen) to commands ``[...]``,
-    through the ``LANES`` layout.
-
-    Batches larger than one pass (``lane_chunk``) run pass by pass (``lax.map``, one compiled pass
-    program): on the CPU a pass's maps stay in cache, where a whole batch's [H, W, N] maps are
-    streamed from memory by every stage (docs/measurements.md); the last pass is padded with empty
-    retinas (not valid), dropped from the result. Large retinas on the CPU run one by one without a
-    lane axis (``sheet_major``)."""
-    batch = retina.shape[:-2]
-    seen = check_seen(seen, retina)
-    flat = retina.reshape((-1,) + retina.shape[-2:])
-    flat_seen = seen.reshape(flat.shape)
-    n, (h, w) = flat.shape[0], flat.shape[1:]
-    backend = jax.default_backend()
-    chunk = lane_chunk(n, (h, w), backend)
-    if sheet_major((h, w), backend):
-        out = jax.lax.map(lambda xs: _command_lanes(xs[0], xs[1], config), (flat, flat_seen))
-    elif n <= chunk:
-        out = _command_lanes(jnp.moveaxis(flat, 0, -1), jnp.moveaxis(flat_seen, 0, -1), config)
-    else:
-        m = -(-n // chunk)
-        pad = [(0, m * chunk - n), (0, 0), (0, 0)]
-        flat, flat_seen = jnp.pad(flat, pad), jnp.pad(flat_seen, pad)  # empty retinas: not valid
-        chunks = jnp.moveaxis(flat.reshape(m, chunk, h, w), 1, -1)
-        seen_chunks = jnp.moveaxis(flat_seen.reshape(m, chunk, h, w), 1, -1)
-        out = jax.lax.map(lambda xs: _command_lanes(xs[0], xs[1], config), (chunks, seen_chunks))
-        out = jax.tree_util.tree_map(lambda v: v.reshape(-1)[:n], out)
-    return jax.tree_util.tree_map(lambda v: v.reshape(batch), out)
+    through the ``LANES`` layout, pass by pass (``over_lanes``)."""
+    return over_lanes(_command_lanes, (retina, check_seen(seen, retina)), config, bare=True)
 
 
 @jax.jit
