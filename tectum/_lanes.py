@@ -93,7 +93,7 @@ def orient_select(c, config: ReflexConfig):
 
 
 def command_from_openings(retina, c, o_left, o_right, membership, strength, config, seen=None, test=None,
-                          region=None):
+                          region=None, noise=None):
     """``tectum.motor.motor_command`` from each cell's d- and e-weighted mean openings instead of d and e,
     on sequences of per-orientation maps with a lane axis.
 
@@ -176,4 +176,4 @@ def command_from_openings(retina, c, o_left, o_right, membership, strength, conf
         slot_y = jnp.stack([qy + cos[kk] * sh for kk, sh in enumerate(shift)])
         return finish(*regional(jnp.stack(c), slot_x, slot_y, jnp.stack(held), config))
 
-    return choose(averaged, best, others, retina, config, seen, test)
+    return choose(averaged, best, others, retina, config, seen, test, noise)

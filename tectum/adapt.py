@@ -313,10 +313,13 @@ def adapt(retina, config, xp=jnp, with_outline: bool = False):
       config: ``ReflexConfig``: ``adapt`` (static; ``False`` returns ``retina`` itself), ``surround``
         (static, squares), ``noise_gain`` and ``grey_threshold`` (traced gains).
       xp: ``jax.numpy`` (default) or ``numpy`` (the serial organisation).
-      with_outline: also return the fit's picture (``outline``; ``retina`` itself with the stage off).
+      with_outline: also return the fit's picture (``outline``; ``retina`` itself with the stage off)
+        and the sensor-noise estimate (``noise_level``; 0 with the stage off), which the fit's
+        thresholds follow (``tectum.fit.poses``).
     Returns:
       ``[H, W, *lanes]``, table 0, black objects 1; the identity on an exact retina. With
-      ``with_outline``, ``(adapted, outline)``, both the identity on an exact retina.
+      ``with_outline``, ``(adapted, outline, noise)``: the pictures ``[H, W, *lanes]``, both the
+      identity on an exact retina, and ``noise [*lanes]``, 0 there.
 
     Gradients hold the adaptation's state fixed: the table level ``b``, the neighbour bounds and the
     blur estimate are constants to ``jax.grad`` (the noise and grey levels are counts, flat anyway), so
@@ -326,7 +329,7 @@ def adapt(retina, config, xp=jnp, with_outline: bool = False):
     fixed, about as long as without the stage.)
     """
     if not config.adapt:
-        return (retina, retina) if with_outline else retina
+        return (retina, retina, jnp.zeros(retina.shape[2:], retina.dtype) if xp is jnp else 0.0) if with_outline else retina
     fixed = jax.lax.stop_gradient if xp is jnp else (lambda v: v)
     b = fixed(background(retina, config.surround, xp))
     y = xp.clip((retina - b) / (1.0 - b), 0.0, 1.0)
@@ -339,4 +342,4 @@ def adapt(retina, config, xp=jnp, with_outline: bool = False):
     blur = fixed(blur_sigma(y, xp))
     y = deblur(y, blur, fixed(noise), xp)
     y = soft_threshold(y, config.grey_threshold * ramp, xp)
-    return (y, outline(y, blur, fixed(noise), xp)) if with_outline else y
+    return (y, outline(y, blur, fixed(noise), xp), fixed(noise)) if with_outline else y

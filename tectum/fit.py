@@ -119,6 +119,13 @@ TURNS = tuple(math.radians(d) for d in (0, -8, 8, -16, 16, -24, 24))
 # 4-20 degrees off a region's command were declined. -+8/16 found 2 of them, -+4..24 every 4 all 4,
 # these 6 all 4 with half the candidates (docs/measurements.md).
 REGION_TURNS = tuple(math.radians(d) for d in (-4, 4, -12, 12, -20, 20))
+# Evidence under sensor noise (issue 14): the thresholds move by these per unit of the adaptation's noise
+# estimate ``noise`` (``tectum.adapt.noise_level``), so that a pose is sound on more than the noise
+# could give: the inner half must hold INNER_FRAC + INNER_NOISE noise of its area, a finger and the palm
+# at most FINGER_FRAC - FINGER_NOISE noise (never below MIN_FRAC). 0 noise: the thresholds above.
+INNER_NOISE = 0.75
+FINGER_NOISE = 0.1
+MIN_FRAC = 0.01
 
 
 def _on_grid(v: float) -> float:
@@ -205,7 +212,7 @@ def _prefix_sums(v, xp):
     return jnp.einsum("skc,kt->stc", jnp.tensordot(down, v, 1, precision=hi), across, precision=hi)
 
 
-def poses(dark, unseen, hand, xp=jnp):
+def poses(dark, unseen, hand, xp=jnp, noise=0.0):
     """Score of every pose of the static grid, ``[n_w, n_s, n_t]`` (``pose_grid``'s openings, stand-offs,
     side shifts), ``-inf`` where the pose is not sound (module docstring), from the frame images
     ``dark``, ``unseen`` ``[Ns, Nt]`` (``frame``'s sample grid). ``xp``: ``jax.numpy`` for the sheets,
@@ -216,7 +223,9 @@ def poses(dark, unseen, hand, xp=jnp):
     onto unseen ones (what the retina does not show is unknown, not empty: CONVENTIONS.md), and the
     slot holds object on ``SLOT_FRAC`` of its area, its inner half on ``INNER_FRAC`` (unseen squares
     hold no object). Object under both fingers at once (wider than the opening within the fingers'
-    span, where the hand cannot come down round it) costs ``STRADDLE_COST`` a square of the lesser."""
+    span, where the hand cannot come down round it) costs ``STRADDLE_COST`` a square of the lesser.
+    ``noise`` (a scalar, the adaptation's estimate of the sensor noise) tightens the finger, palm and
+    inner-half thresholds by ``FINGER_NOISE noise`` and ``INNER_NOISE noise`` (module constants)."""
     l, fw, w_max = hand.finger_length, hand.finger_width, hand.max_opening
     ds, dt, ws = pose_grid(w_max)
     _, _, row, col = frame(float(w_max), float(l), float(fw))
@@ -235,6 +244,9 @@ def poses(dark, unseen, hand, xp=jnp):
         return v[..., 0], v[..., 1]
 
     m = MARGIN
+    finger_frac = xp.maximum(FINGER_FRAC - FINGER_NOISE * noise, MIN_FRAC)
+    palm_frac = xp.maximum(PALM_FRAC - FINGER_NOISE * noise, MIN_FRAC)
+    inner_frac = INNER_FRAC + INNER_NOISE * noise
     move = np.abs(np.asarray(ds))[:, None] + np.abs(np.asarray(dt))[None, :]
     scores = []
     for w in ws:
@@ -245,9 +257,9 @@ def poses(dark, unseen, hand, xp=jnp):
         margin = (rect(0.0, l, hw - m, hw)[0] + rect(0.0, l, -hw, -hw + m)[0]
                   + rect(0.0, m, -hw + m, hw - m)[0])
         unseen_parts = u_left + u_right + u_palm
-        ok = ((left <= FINGER_FRAC * l * fw) & (right <= FINGER_FRAC * l * fw)
-              & (palm <= PALM_FRAC * fw * (w + 2 * fw)) & (unseen_parts <= UNSEEN_TOL)
-              & (slot >= SLOT_FRAC * l * w) & (inner >= INNER_FRAC * l / 2 * w))
+        ok = ((left <= finger_frac * l * fw) & (right <= finger_frac * l * fw)
+              & (palm <= palm_frac * fw * (w + 2 * fw)) & (unseen_parts <= UNSEEN_TOL)
+              & (slot >= SLOT_FRAC * l * w) & (inner >= inner_frac * l / 2 * w))
         score = (inner + slot - MARGIN_COST * margin - BRUSH_COST * (left + right + palm + unseen_parts)
                  + OPEN_GAIN * w - MOVE_COST * move - STRADDLE_COST * xp.minimum(left, right))
         # on the score's grid of SCORE_STEP: poses whose scores tie in exact arithmetic tie in float32
@@ -257,13 +269,14 @@ def poses(dark, unseen, hand, xp=jnp):
     return xp.stack(scores)
 
 
-def fit(picture: jax.Array, command, config):
+def fit(picture: jax.Array, command, config, noise=0.0):
     """The best sound pose of the neighbourhood of ``command`` at its angle (module docstring).
 
     Args:
       picture: ``sub_square(retina, seen)``, ``[H, W, 4]``.
       command: ``x, y, theta`` scalars (a ``GraspCommand``; its width is not read).
       config: ``ReflexConfig`` (the hand).
+      noise: scalar, the adaptation's sensor-noise estimate (``poses``).
     Returns:
       ``(x, y, width, ok)`` scalars: the fitted palm centre and opening, and whether any pose of the
       neighbourhood is sound (the angle is the command's).
@@ -271,7 +284,7 @@ def fit(picture: jax.Array, command, config):
     ds, dt, ws = pose_grid(config.max_opening)
     s, t, _, _ = frame(float(config.max_opening), float(config.finger_length), float(config.finger_width))
     dark, unseen = _frame_image(picture, command.x, command.y, command.theta, s, t)
-    scores = poses(dark, unseen, config.hand)
+    scores = poses(dark, unseen, config.hand, noise=noise)
     n_s, n_t = len(ds), len(dt)
     best = jnp.argmax(scores.reshape(-1))  # the first maximum in (opening, stand-off, shift) order
     wi, si, ti = best // (n_s * n_t), (best // n_t) % n_s, best % n_t
@@ -304,11 +317,12 @@ def sub_square(retina: jax.Array, seen=None) -> jax.Array:
     return jnp.concatenate([edge_ramps(retina), mask[..., None]], -1)
 
 
-def _fit_lanes(pictures, command, config):
-    """``fit`` on ``pictures [H, W, 4]`` or ``[lanes, H, W, 4]``, ``command`` leaves ``[*lanes]``."""
+def _fit_lanes(pictures, command, config, noise):
+    """``fit`` on ``pictures [H, W, 4]`` or ``[lanes, H, W, 4]``, ``command`` leaves and ``noise``
+    ``[*lanes]``."""
     if pictures.ndim == 3:
-        return fit(pictures, command, config)
-    return jax.vmap(fit, in_axes=(0, 0, None))(pictures, command, config)
+        return fit(pictures, command, config, noise)
+    return jax.vmap(fit, in_axes=(0, 0, None, 0))(pictures, command, config, noise)
 
 
 def regional(c, slot_x, slot_y, held, config):
@@ -362,11 +376,12 @@ def candidates(averaged, others, finger_length: float, xp=jnp):
             yield turned(command, turn, finger_length, xp)
 
 
-def choose(averaged, best, others, retina, config, seen=None, test=None):
+def choose(averaged, best, others, retina, config, seen=None, test=None, noise=None):
     """The first of ``candidates(averaged, others)`` that has a sound pose, fitted, else not valid.
     ``averaged``, ``best``: ``GraspCommand`` with leaves ``[*lanes]``; ``others``: a callable giving
     each orientation's winning region's command, leaves ``[n_orient, *lanes]``, strongest first
-    (``regional``); ``retina``, ``seen``: ``[H, W, *lanes]`` (at most one lane axis).
+    (``regional``); ``retina``, ``seen``: ``[H, W, *lanes]`` (at most one lane axis); ``noise``:
+    ``[*lanes]``, the adaptation's sensor-noise estimate (default 0: ``poses``).
 
     The candidates are one ``lax.scan`` (one fit in the program, not one a
     candidate); each is fitted only where some lane still lacks a sound pose (a ``lax.cond`` on the
@@ -387,6 +402,7 @@ def choose(averaged, best, others, retina, config, seen=None, test=None):
         raise ValueError(f"the motor stage takes [H, W] or [H, W, lanes] retinas, got {retina.shape}")
     if seen is None:
         seen = jnp.ones(retina.shape, bool)
+    noise = jnp.zeros(retina.shape[2:], jnp.float32) if noise is None else jnp.asarray(noise, jnp.float32)
     pictures = sub_square(retina, seen) if retina.ndim == 2 else jax.vmap(sub_square, in_axes=(2, 2))(retina, seen)
     # All candidates in one scan (the fit compiled once for all of them, not once a candidate): step
     # i < n_turn tries the averaged command turned by TURNS[i] (TURNS[0] = 0: the averaged command
@@ -418,7 +434,7 @@ def choose(averaged, best, others, retina, config, seen=None, test=None):
         cand = jax.tree_util.tree_map(lambda a, b: jnp.where(i < n_turn, a, b), by_turn, by_region)
         need = ~ok & cand.valid
         x, y, width, ok_c = jax.lax.cond(
-            jnp.any(need), lambda c: _fit_lanes(pictures, c, config),
+            jnp.any(need), lambda c: _fit_lanes(pictures, c, config, noise),
             lambda c: (c.x, c.y, c.width, jnp.zeros_like(ok)), cand)
         take = need & ok_c
         out = jax.tree_util.tree_map(lambda a, b: jnp.where(take, b, a), out, cand._replace(x=x, y=y, width=width))

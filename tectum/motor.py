@@ -35,7 +35,7 @@ class GraspCommand(NamedTuple):
 
 
 def motor_command(retina: jax.Array, c: jax.Array, d: jax.Array, e: jax.Array, membership: jax.Array,
-                  strength: jax.Array, config: ReflexConfig, seen=None) -> GraspCommand:
+                  strength: jax.Array, config: ReflexConfig, seen=None, noise=None) -> GraspCommand:
     """Firing-weighted averages within the chosen region: the motor command.
 
     Paper: "The hand position and orientation command is obtained by computing the sum of the x and y
@@ -77,6 +77,8 @@ def motor_command(retina: jax.Array, c: jax.Array, d: jax.Array, e: jax.Array, m
       c: ``[K, H, W]``; d, e: ``[n_openings, K, H, W]``; membership: ``[K, H, W]`` in [0, 1].
       strength: scalar, the chosen region's biased firing.
       seen: ``[H, W]`` bool, the squares the retina saw (default: all).
+      noise: scalar, the adaptation's sensor-noise estimate (``tectum.adapt.noise_level``), which
+        raises the evidence the fit asks of a pose (``tectum.fit.poses``; default 0).
     Returns:
       ``GraspCommand`` of scalars; ``valid`` says the region fired and the hand's footprint is clear.
     """
@@ -111,4 +113,4 @@ def motor_command(retina: jax.Array, c: jax.Array, d: jax.Array, e: jax.Array, m
     best = command(jnp.where(jnp.arange(region.size) == first, region.reshape(-1), 0.0).reshape(region.shape))
     full = lambda v: jnp.broadcast_to(v, c.shape)
     others = lambda: finish(*regional(c, full(slot_x), full(slot_y), held, config))
-    return choose(averaged, best, others, retina, config, seen)
+    return choose(averaged, best, others, retina, config, seen, noise=noise)

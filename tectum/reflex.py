@@ -98,7 +98,7 @@ def stages(retina: jax.Array, config: ReflexConfig, layout: Stages = SHEETS, see
     """
     readable = jnp.all(jnp.isfinite(retina) & (retina >= -RANGE_TOL) & (retina <= 1.0 + RANGE_TOL), axis=(0, 1))
     with jax.named_scope("adapt"):
-        clean, edges = adapt(jnp.where(readable, retina, 0.0), config, with_outline=True)
+        clean, edges, noise = adapt(jnp.where(readable, retina, 0.0), config, with_outline=True)
     with jax.named_scope("detectors"):
         a, b = layout.detectors(clean, config)
     with jax.named_scope("concurrence"):
@@ -106,7 +106,7 @@ def stages(retina: jax.Array, config: ReflexConfig, layout: Stages = SHEETS, see
     with jax.named_scope("select"):
         regions, winner, membership, strength = layout.select(c, config)
     with jax.named_scope("motor_command"):
-        cmd = layout.motor(edges, c, left, right, membership, strength, config, seen)
+        cmd = layout.motor(edges, c, left, right, membership, strength, config, seen, noise=noise)
     cmd = cmd._replace(valid=readable & cmd.valid & (strength > config.min_strength))
     return (clean, a, b, c, left, right, regions, winner, membership), cmd
 

@@ -283,10 +283,11 @@ def _regional(c, held, gx, gy, regions, strength, config):
     return [cmd for _, _, cmd in sorted(found, key=lambda v: v[:2])]
 
 
-def _motor(retina, c, d, e, membership, strength, config, shape, seen=None, regions=None):
+def _motor(retina, c, d, e, membership, strength, config, shape, seen=None, regions=None, noise=0.0):
     """The averaged command over the chosen region, vetoed by its footprint, with the fallback to the
     region's most excited cell (``tectum.motor.motor_command``); with the fit, the fallbacks of
-    ``tectum.fit.candidates`` (``regions``: the selection's region list)."""
+    ``tectum.fit.candidates`` (``regions``: the selection's region list; ``noise``: the adaptation's
+    sensor-noise estimate, ``tectum.fit.poses``)."""
     if len(c) == 0:
         return GraspCommand(0.0, 0.0, 0.0, 0.0, strength, False)
     h, w = shape
@@ -321,7 +322,7 @@ def _motor(retina, c, d, e, membership, strength, config, shape, seen=None, regi
     others = lambda: _regional(c, held, gx, gy, regions, strength, config)
     for cand in _fit.candidates(averaged, others, config.finger_length, np):  # the first with a sound pose, as tectum.fit.choose
         if cand.valid:
-            x, y, width, ok = fit(retina, ramps, cand, config, seen)
+            x, y, width, ok = fit(retina, ramps, cand, config, seen, noise)
             if ok:
                 return cand._replace(x=x, y=y, width=width, valid=True)
     return averaged._replace(valid=False)
@@ -355,9 +356,9 @@ def edge_ramps(retina):
     return i * w + j, np.stack([k * nx, k * ny, 0.5 - k * t], -1)
 
 
-def fit(retina, ramps, command, config, seen=None):
+def fit(retina, ramps, command, config, seen=None, noise=0.0):
     """``tectum.fit.fit`` in numpy, for one command on ``retina [H, W]`` with its ``edge_ramps`` (and
-    the squares ``seen``, default all): ``(x, y, width, ok)`` (Python floats, a bool). The frame images
+    the squares ``seen``, default all; the sensor-noise estimate ``noise``): ``(x, y, width, ok)`` (Python floats, a bool). The frame images
     are built from the list of edge squares; the poses are read by ``tectum.fit.poses`` itself."""
     ds, dt, ws = _fit.pose_grid(config.max_opening)
     s, t, _, _ = _fit.frame(float(config.max_opening), float(config.finger_length), float(config.finger_width))
@@ -378,7 +379,7 @@ def fit(retina, ramps, command, config, seen=None):
         img = np.where(hit, ramp, img)
     if seen is not None:
         inside = inside & np.asarray(seen, bool)[ii, jj]
-    scores = _fit.poses(np.where(inside, img, 0.0), np.where(inside, 0.0, 1.0), config.hand, np)
+    scores = _fit.poses(np.where(inside, img, 0.0), np.where(inside, 0.0, 1.0), config.hand, np, noise)
     wi, si, ti = np.unravel_index(int(np.argmax(scores)), scores.shape)  # first maximum, as jnp.argmax
     x = command.x + ds[si] * c - dt[ti] * sn
     y = command.y + ds[si] * sn + dt[ti] * c
@@ -468,15 +469,15 @@ def sheets(retina: np.ndarray, config: ReflexConfig = ReflexConfig(), seen=None)
                             empty_cells, regions,
                             zero_regions, zero_winner, membership,
                             GraspCommand(0.0, 0.0, 0.0, 0.0, strength, False))
-    edges = retina
+    edges, noise = retina, 0.0
     if config.adapt:  # no dense float64 copy of the retina when the stage is off
-        retina, edges = adapt(retina.astype(np.float64), config, xp=np, with_outline=True)
+        retina, edges, noise = adapt(retina.astype(np.float64), config, xp=np, with_outline=True)
     a, b = _detector_lists(retina, config)
     d, e, c = _concurrence_lists(a, b, config, shape)
     regions, zero_regions, zero_winner, membership, strength = _select(c, config, shape)
     if seen is not None:  # as tectum.reflex takes it: bool [H, W], the squares the retina saw
         seen = np.broadcast_to(np.asarray(seen, bool), shape)
-    cmd = _motor(edges, c, d, e, membership, strength, config, shape, seen, regions)
+    cmd = _motor(edges, c, d, e, membership, strength, config, shape, seen, regions, float(noise))
     cmd = cmd._replace(valid=bool(cmd.valid and strength > float(config.min_strength)))
     return SerialSheets(retina, a, b, d, e, c, regions, zero_regions, zero_winner, membership, cmd)
 

@@ -89,11 +89,15 @@ def test_identity_on_exact_retinas():
     and on the paper's scenes, in numpy and in JAX."""
     clean = np.concatenate([_clean(), np.stack([paper.retina(n) for n in sorted(paper.SCENES)])])
     np.testing.assert_array_equal(_adapt_jax(clean), clean)
-    f = jax.jit(lambda x: jnp.moveaxis(jnp.stack(A.adapt(jnp.moveaxis(x, 0, -1), CONFIG, with_outline=True)), -1, 1))
-    np.testing.assert_array_equal(np.asarray(f(jnp.asarray(clean))), np.stack([clean, clean]))  # the fit's picture too
+    f = jax.jit(lambda x: A.adapt(jnp.moveaxis(x, 0, -1), CONFIG, with_outline=True))
+    adapted, picture, noise = f(jnp.asarray(clean))
+    np.testing.assert_array_equal(np.moveaxis(np.asarray(picture), -1, 0), clean)  # the fit's picture too
+    np.testing.assert_array_equal(np.asarray(noise), 0.0)  # and no noise: the fit's thresholds as built
     for r in clean[::5]:
         np.testing.assert_array_equal(A.adapt(r.astype(np.float64), CONFIG, xp=np), r)
-        for v in A.adapt(r.astype(np.float64), CONFIG, xp=np, with_outline=True):
+        *pictures, noise = A.adapt(r.astype(np.float64), CONFIG, xp=np, with_outline=True)
+        assert noise == 0.0
+        for v in pictures:
             np.testing.assert_array_equal(v, r)
 
 
@@ -133,8 +137,8 @@ def test_outline_grows_a_blurred_edge_by_its_clearance():
     np.testing.assert_array_equal(A.outline(y, blur, np.full(3, 0.01), xp=np), y)  # none on a noisy retina
     r = _camera(_clean(1)[:2], seed=8, blur=1.0)
     off = A.adapt(r[0].astype(np.float64), CONFIG.replace(adapt=False), xp=np, with_outline=True)
-    assert off[0] is off[1]
-    adapted, fit_picture = A.adapt(r[0].astype(np.float64), CONFIG, xp=np, with_outline=True)
+    assert off[0] is off[1] and off[2] == 0.0
+    adapted, fit_picture, _ = A.adapt(r[0].astype(np.float64), CONFIG, xp=np, with_outline=True)
     assert fit_picture.sum() > adapted.sum() and np.all(fit_picture >= adapted)
 
 
@@ -237,3 +241,35 @@ def test_grasp_command_line_reads_through_the_same_stage(tmp_path, capsys):
     assert rec["valid"] and bool(cmd.valid)
     for k in ("x", "y", "theta", "width"):
         assert rec[k] == pytest.approx(float(getattr(cmd, k)), abs=1e-4), k
+
+
+@pytest.mark.parametrize("noise", [0.0, 0.05, 0.1])
+def test_fit_asks_for_more_evidence_under_noise(noise):
+    """The fit's reading of a pose (``tectum.fit.poses``) with the adaptation's noise estimate: the
+    inner half must hold ``INNER_FRAC + INNER_NOISE noise`` of its area, the fingers and the palm at
+    most ``FINGER_FRAC - FINGER_NOISE noise``. Oracle: a bar two squares wide along the approach that
+    begins beyond the slot's inner half (4.625 ahead of the palm), whose parts' areas are written out
+    for every pose; numpy (the serial organisation) and JAX read alike."""
+    from tectum import fit as F
+
+    hand = CONFIG.hand
+    l, fw = hand.finger_length, hand.finger_width
+    ds, dt, ws = F.pose_grid(hand.max_opening)
+    s, t, _, _ = F.frame(float(hand.max_opening), float(l), float(fw))
+    dark = ((s[:, None] >= 4.625) & (np.abs(t[None, :]) < 1.0)).astype(np.float64)
+    unseen = np.zeros_like(dark)
+    w, d_s, d_t = np.meshgrid(np.asarray(ws), np.asarray(ds), np.asarray(dt), indexing="ij")
+    fingers_clear = np.abs(d_t) + 1.0 <= w / 2 + 1e-9  # any overlap is >= 1/8 wide: a whole finger's 0.625
+    slot = 2.0 * (d_s + l - 4.625)
+    inner = 2.0 * np.maximum(d_s + l / 2 - 4.625, 0.0)
+    want = fingers_clear & (slot >= F.SLOT_FRAC * l * w) & (inner >= (F.INNER_FRAC + F.INNER_NOISE * noise) * l / 2 * w - 1e-9)
+    assert want.any()
+    ser = F.poses(dark, unseen, hand, np, noise)
+    par = np.asarray(jax.jit(lambda a, b, n: F.poses(a, b, hand, noise=n))(
+        jnp.asarray(dark, jnp.float32), jnp.asarray(unseen, jnp.float32), jnp.float32(noise)))
+    np.testing.assert_array_equal(np.isfinite(ser), want)
+    np.testing.assert_array_equal(np.isfinite(par), want)
+    if noise:  # the tighter thresholds only withdraw poses; the scores of those kept are unchanged
+        base = F.poses(dark, unseen, hand, np, 0.0)
+        assert want.sum() < np.isfinite(base).sum()
+        np.testing.assert_array_equal(ser[want], base[want])
