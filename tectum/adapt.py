@@ -56,6 +56,15 @@ on one retina ``[H, W, *lanes]`` (trailing lane axes are independent retinas):
      spread grey over bands two or more squares wide (``G`` 0.2 to 0.6). ``ramp`` rises from 0 at
      ``GREY_LOW`` to 1 at ``GREY_HIGH``.
 
+The noise estimate ``sigma`` goes on to the fit (``adapt(..., with_outline=True)``): under noise a
+pose must be sound on more than the noise could give (``tectum.fit.poses``: the slot's inner half
+holds more object, the fingers and the palm less). Why there and not in the picture: at noise 0.1 the
+fit's picture reads a part's area with a standard deviation of 0.1 (a finger) to 0.3 squares (the
+inner half) at fixed poses and no bias to speak of, so among its ~2,900 poses the fit kept those the
+noise favoured; no denoising of the picture screened (3 x 3 median, a sigma filter, total-variation
+smoothing, a support gate on the 3 x 3 mean, unthresholded edge squares) helped on both real
+training splits (docs/measurements.md).
+
 On an exact retina (white table, exact darkness) the table level is 0, the contrast is the retina,
 sigma is 0 (most squares are table, whose residual is exactly 0), the edges' spread reads below
 ``SIGMA_LOW``, ``G`` lies below ``GREY_LOW`` and no square is an outlier: the stage is the identity

@@ -46,6 +46,11 @@ or on squares it did not see (``seen``), is unknown, not empty (CONVENTIONS.md):
 the seen mask as a fourth channel, the fingers and the palm together may reach at most
 ``tectum.hand.UNSEEN_TOL`` onto unknown ground, and the slot finds no object there.
 
+Under sensor noise (``noise``, the adaptation's estimate ``tectum.adapt.noise_level``) the inner half
+must hold ``INNER_FRAC + INNER_NOISE noise`` of its area and the fingers and the palm at most
+``FINGER_FRAC - FINGER_NOISE noise``: a pose is judged on more than the noise could give (issue 14;
+0 noise: the thresholds above).
+
 Candidates (``candidates``, ``choose``): the averaged command first; where it has no sound pose, it
 turned by each of ``TURNS[1:]`` about its slot centre, then each orientation's winning region's command
 (``regional``: when negative information vetoes the chosen region, the next regions of the selection
@@ -123,6 +128,9 @@ REGION_TURNS = tuple(math.radians(d) for d in (-4, 4, -12, 12, -20, 20))
 # estimate ``noise`` (``tectum.adapt.noise_level``), so that a pose is sound on more than the noise
 # could give: the inner half must hold INNER_FRAC + INNER_NOISE noise of its area, a finger and the palm
 # at most FINGER_FRAC - FINGER_NOISE noise (never below MIN_FRAC). 0 noise: the thresholds above.
+# The estimate reads about half the sensor's deviation on a white table (its noise clipped at 0): at
+# noise 0.1 the inner half asks 8% instead of 4%, a finger 4.5% instead of 5%. Screened on rgb_train (64)
+# and urdf_train (128), seed 0: inner 0.5 / 0.75 / 1.0 and fingers 0.1 / 0.19 / 0.3 (docs/measurements.md).
 INNER_NOISE = 0.75
 FINGER_NOISE = 0.1
 MIN_FRAC = 0.01
