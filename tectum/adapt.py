@@ -338,7 +338,7 @@ def adapt(retina, config, xp=jnp, with_outline: bool = False):
     fixed, about as long as without the stage.)
     """
     if not config.adapt:
-        return (retina, retina, jnp.zeros(retina.shape[2:], retina.dtype) if xp is jnp else 0.0) if with_outline else retina
+        return (retina, retina, xp.zeros_like(retina[0, 0])) if with_outline else retina
     fixed = jax.lax.stop_gradient if xp is jnp else (lambda v: v)
     b = fixed(background(retina, config.surround, xp))
     y = xp.clip((retina - b) / (1.0 - b), 0.0, 1.0)

@@ -410,7 +410,8 @@ def choose(averaged, best, others, retina, config, seen=None, test=None, noise=N
         raise ValueError(f"the motor stage takes [H, W] or [H, W, lanes] retinas, got {retina.shape}")
     if seen is None:
         seen = jnp.ones(retina.shape, bool)
-    noise = jnp.zeros(retina.shape[2:], jnp.float32) if noise is None else jnp.asarray(noise, jnp.float32)
+    # from a lane input, not a constant (shard_map: see lane_zeros below)
+    noise = jnp.zeros_like(averaged.x, jnp.float32) if noise is None else jnp.asarray(noise, jnp.float32)
     pictures = sub_square(retina, seen) if retina.ndim == 2 else jax.vmap(sub_square, in_axes=(2, 2))(retina, seen)
     # All candidates in one scan (the fit compiled once for all of them, not once a candidate): step
     # i < n_turn tries the averaged command turned by TURNS[i] (TURNS[0] = 0: the averaged command
