@@ -56,6 +56,15 @@ on one retina ``[H, W, *lanes]`` (trailing lane axes are independent retinas):
      spread grey over bands two or more squares wide (``G`` 0.2 to 0.6). ``ramp`` rises from 0 at
      ``GREY_LOW`` to 1 at ``GREY_HIGH``.
 
+The noise estimate ``sigma`` goes on to the fit (``adapt(..., with_outline=True)``): under noise a
+pose must be sound on more than the noise could give (``tectum.fit.poses``: the slot's inner half
+holds more object, the fingers and the palm less). Why there and not in the picture: at noise 0.1 the
+fit's picture reads a part's area with a standard deviation of 0.1 (a finger) to 0.3 squares (the
+inner half) at fixed poses and no bias to speak of, so among its ~2,900 poses the fit kept those the
+noise favoured; no denoising of the picture screened (3 x 3 median, a sigma filter, total-variation
+smoothing, a support gate on the 3 x 3 mean, unthresholded edge squares) helped on both real
+training splits (docs/measurements.md).
+
 On an exact retina (white table, exact darkness) the table level is 0, the contrast is the retina,
 sigma is 0 (most squares are table, whose residual is exactly 0), the edges' spread reads below
 ``SIGMA_LOW``, ``G`` lies below ``GREY_LOW`` and no square is an outlier: the stage is the identity
@@ -313,10 +322,13 @@ def adapt(retina, config, xp=jnp, with_outline: bool = False):
       config: ``ReflexConfig``: ``adapt`` (static; ``False`` returns ``retina`` itself), ``surround``
         (static, squares), ``noise_gain`` and ``grey_threshold`` (traced gains).
       xp: ``jax.numpy`` (default) or ``numpy`` (the serial organisation).
-      with_outline: also return the fit's picture (``outline``; ``retina`` itself with the stage off).
+      with_outline: also return the fit's picture (``outline``; ``retina`` itself with the stage off)
+        and the sensor-noise estimate (``noise_level``; 0 with the stage off), which the fit's
+        thresholds follow (``tectum.fit.poses``).
     Returns:
       ``[H, W, *lanes]``, table 0, black objects 1; the identity on an exact retina. With
-      ``with_outline``, ``(adapted, outline)``, both the identity on an exact retina.
+      ``with_outline``, ``(adapted, outline, noise)``: the pictures ``[H, W, *lanes]``, both the
+      identity on an exact retina, and ``noise [*lanes]``, 0 there.
 
     Gradients hold the adaptation's state fixed: the table level ``b``, the neighbour bounds and the
     blur estimate are constants to ``jax.grad`` (the noise and grey levels are counts, flat anyway), so
@@ -326,7 +338,7 @@ def adapt(retina, config, xp=jnp, with_outline: bool = False):
     fixed, about as long as without the stage.)
     """
     if not config.adapt:
-        return (retina, retina) if with_outline else retina
+        return (retina, retina, xp.zeros_like(retina[0, 0])) if with_outline else retina
     fixed = jax.lax.stop_gradient if xp is jnp else (lambda v: v)
     b = fixed(background(retina, config.surround, xp))
     y = xp.clip((retina - b) / (1.0 - b), 0.0, 1.0)
@@ -339,4 +351,4 @@ def adapt(retina, config, xp=jnp, with_outline: bool = False):
     blur = fixed(blur_sigma(y, xp))
     y = deblur(y, blur, fixed(noise), xp)
     y = soft_threshold(y, config.grey_threshold * ramp, xp)
-    return (y, outline(y, blur, fixed(noise), xp)) if with_outline else y
+    return (y, outline(y, blur, fixed(noise), xp), fixed(noise)) if with_outline else y
