@@ -75,8 +75,8 @@ from tectum.hand import UNSEEN_TOL, clear, clear_each
 from tectum.select import awkwardness, pool
 
 
-__all__ = ["edge_ramps", "sub_square", "fit", "turned", "regional", "candidates", "choose", "poses", "frame", "pose_grid", "STAND_OFFS",
-           "SIDE_SHIFTS", "OPENINGS_FRACTION", "SAMPLES", "GRAD_EPS", "PART_EPS"]
+__all__ = ["edge_ramps", "sub_square", "fit", "best_pose", "turned", "regional", "candidates", "choose", "poses", "frame", "pose_grid", "STAND_OFFS",
+           "SIDE_SHIFTS", "OPENINGS_FRACTION", "SAMPLES", "GRAD_EPS", "PART_EPS", "FULL_FRAC", "CLEAN_RATIO", "FULL", "CLEAN"]
 
 SAMPLES = 8  # frame-image samples per unit length (the edge model is resolved to 1/8 square)
 STAND_OFFS = tuple(0.25 * k for k in range(-4, 11))  # palm moved along the approach: -1 .. +2.5
@@ -90,6 +90,22 @@ FINGER_FRAC = 0.05  # a finger covers at most this much of its area with object
 PALM_FRAC = 0.05  # the palm likewise
 SLOT_FRAC = 0.20  # the slot holds object on at least this much of its area
 INNER_FRAC = 0.04  # the slot's inner half on at least this much of its area
+# A full-hand grasp: the slot's inner half (by the palm) holds object on at least this much of its
+# area; a sound pose with less is a fingertip grasp, taken only where no candidate has a full-hand one
+# (the paper: fingertips "when it is shaped so that a full hand grip is impossible"). Calibrated on
+# the training splits' trials (fit's reading at each sound pose tried, native MuJoCo): rgb_train
+# inner half >= 20% held 82 / 83, under 20% 31 / 67 (a tight part's end taken at the fingertips: the
+# hand lands on it as it widens); urdf_train 107 / 109 and 52 / 57 (docs/measurements.md).
+FULL_FRAC = 0.20
+# A clean pose: its costs (margins, brushes, object under both fingers, the move) take at most
+# 1 - CLEAN_RATIO of what it holds (``score >= CLEAN_RATIO (inner + slot)``). Calibrated likewise, held
+# of the sound poses tried on rgb_train / urdf_train: clean full-hand 37 / 37 and 117 / 121, clean
+# fingertip 6 / 8 and 47 / 48, other full-hand 69 / 83 and 17 / 27, other fingertip 22 / 46 and 2 / 5.
+# A pose's grade (``poses``) orders them so: FULL for a full-hand grasp plus CLEAN for a clean one. The
+# candidates are searched until a clean full-hand pose is found; else the best found answers
+# (``choose``).
+CLEAN_RATIO = 0.9
+FULL, CLEAN = 1, 2
 MARGIN = 0.25  # strip inside each finger's face and the palm whose darkness costs MARGIN_COST
 MARGIN_COST = 4.0
 BRUSH_COST = 20.0  # per square of darkness under a finger or the palm (a sound pose allows a little)
@@ -206,8 +222,12 @@ def _prefix_sums(v, xp):
 
 
 def poses(dark, unseen, hand, xp=jnp):
-    """Score of every pose of the static grid, ``[n_w, n_s, n_t]`` (``pose_grid``'s openings, stand-offs,
-    side shifts), ``-inf`` where the pose is not sound (module docstring), from the frame images
+    """``(scores, grades)``: the score of every pose of the static grid, ``[n_w, n_s, n_t]`` (``pose_grid``'s
+    openings, stand-offs, side shifts), ``-inf`` where the pose is not sound (module docstring), and its
+    grade (int32): ``FULL`` if it is a full-hand grasp (the slot's inner half, by the palm, holds
+    object on at least ``FULL_FRAC`` of its area; else a fingertip grasp), plus ``CLEAN`` if it is
+    clean (its score at least ``CLEAN_RATIO`` of its slot's and inner half's darkness); from the frame
+    images
     ``dark``, ``unseen`` ``[Ns, Nt]`` (``frame``'s sample grid). ``xp``: ``jax.numpy`` for the sheets,
     ``numpy`` for the serial organisation (``tectum.serial``): one reading of the poses for both.
 
@@ -236,7 +256,7 @@ def poses(dark, unseen, hand, xp=jnp):
 
     m = MARGIN
     move = np.abs(np.asarray(ds))[:, None] + np.abs(np.asarray(dt))[None, :]
-    scores = []
+    scores, grades = [], []
     for w in ws:
         hw = w / 2
         slot, inner = rect(0.0, l, -hw, hw)[0], rect(0.0, l / 2, -hw, hw)[0]
@@ -248,13 +268,16 @@ def poses(dark, unseen, hand, xp=jnp):
         ok = ((left <= FINGER_FRAC * l * fw) & (right <= FINGER_FRAC * l * fw)
               & (palm <= PALM_FRAC * fw * (w + 2 * fw)) & (unseen_parts <= UNSEEN_TOL)
               & (slot >= SLOT_FRAC * l * w) & (inner >= INNER_FRAC * l / 2 * w))
+        full = ok & (inner >= FULL_FRAC * l / 2 * w)
         score = (inner + slot - MARGIN_COST * margin - BRUSH_COST * (left + right + palm + unseen_parts)
                  + OPEN_GAIN * w - MOVE_COST * move - STRADDLE_COST * xp.minimum(left, right))
         # on the score's grid of SCORE_STEP: poses whose scores tie in exact arithmetic tie in float32
         # too, in the sheets and in the serial lists alike (the first in grid order wins), rather than
         # rounding (sums in another order) choosing between them
-        scores.append(xp.where(ok, xp.round(score / SCORE_STEP) * SCORE_STEP, -xp.inf))
-    return xp.stack(scores)
+        score = xp.round(score / SCORE_STEP) * SCORE_STEP
+        scores.append(xp.where(ok, score, -xp.inf))
+        grades.append(FULL * full.astype(xp.int32) + CLEAN * (ok & (score >= CLEAN_RATIO * (inner + slot))).astype(xp.int32))
+    return xp.stack(scores), xp.stack(grades)
 
 
 def fit(picture: jax.Array, command, config):
@@ -265,21 +288,32 @@ def fit(picture: jax.Array, command, config):
       command: ``x, y, theta`` scalars (a ``GraspCommand``; its width is not read).
       config: ``ReflexConfig`` (the hand).
     Returns:
-      ``(x, y, width, ok)`` scalars: the fitted palm centre and opening, and whether any pose of the
-      neighbourhood is sound (the angle is the command's).
+      ``(x, y, width, ok, grade, score)`` scalars: the fitted palm centre and opening, whether any pose
+      of the neighbourhood is sound, and the winner's grade and score (``best_pose``; the angle is the
+      command's).
     """
     ds, dt, ws = pose_grid(config.max_opening)
     s, t, _, _ = frame(float(config.max_opening), float(config.finger_length), float(config.finger_width))
     dark, unseen = _frame_image(picture, command.x, command.y, command.theta, s, t)
-    scores = poses(dark, unseen, config.hand)
+    best, ok, grade, score = best_pose(*poses(dark, unseen, config.hand))
     n_s, n_t = len(ds), len(dt)
-    best = jnp.argmax(scores.reshape(-1))  # the first maximum in (opening, stand-off, shift) order
     wi, si, ti = best // (n_s * n_t), (best // n_t) % n_s, best % n_t
     d_s, d_t = jnp.asarray(ds, jnp.float32)[si], jnp.asarray(dt, jnp.float32)[ti]
     c, sn = jnp.cos(command.theta), jnp.sin(command.theta)
     x = command.x + d_s * c - d_t * sn
     y = command.y + d_s * sn + d_t * c
-    return x, y, jnp.asarray(ws, jnp.float32)[wi], jnp.isfinite(scores.reshape(-1)[best])
+    return x, y, jnp.asarray(ws, jnp.float32)[wi], ok, grade, score
+
+
+def best_pose(scores, grades, xp=jnp):
+    """``(index, sound, grade, score)``: the flat index of the winning pose of ``poses``' ``scores``
+    and ``grades`` (``[n_w, n_s, n_t]``): the highest grade among the sound poses, then the highest
+    score (the first maximum in (opening, stand-off, shift) order); whether it is sound, its grade and
+    its score. ``xp``: ``jax.numpy`` or ``numpy``."""
+    scores, grades = scores.reshape(-1), grades.reshape(-1)
+    top = xp.max(xp.where(xp.isfinite(scores), grades, -1))
+    best = xp.argmax(xp.where(grades == top, scores, -xp.inf))
+    return best, xp.isfinite(scores[best]), grades[best], scores[best]
 
 
 def turned(command, turn, finger_length: float, xp=jnp):
@@ -402,11 +436,14 @@ def choose(averaged, best, others, retina, config, seen=None, test=None):
     # a cond must vary over the same mesh axes (tests/test_sharding.py, tests/test_distributed.py)
     lane_zeros = lambda s: jnp.broadcast_to(jnp.zeros_like(averaged.x, s.dtype), s.shape)
     regs = jax.tree_util.tree_map(lane_zeros, shape)
-    out, ok = averaged, jnp.zeros_like(averaged.valid)
+    no = jnp.zeros_like(averaged.valid)
+    grade0 = jnp.full_like(averaged.x, -1, jnp.int32)
+    score0 = jnp.full_like(averaged.x, -jnp.inf)
 
     def step(carry, i):
-        out, ok, regs = carry
-        regs = jax.lax.cond((i == n_turn) & jnp.any(~ok & averaged.valid), lambda r: others(), lambda r: r, regs)
+        out, grade, score, regs = carry  # the best pose so far: grade -1 where none is sound
+        need = grade < FULL + CLEAN  # a lane stops at its first clean full-hand pose
+        regs = jax.lax.cond((i == n_turn) & jnp.any(need & averaged.valid), lambda r: others(), lambda r: r, regs)
         by_turn = jax.tree_util.tree_map(  # exactly the averaged command at step 0
             lambda a, b: jnp.where(i == 0, a, b), averaged,
             turned(averaged, turns[jnp.minimum(i, n_turn - 1)], config.finger_length))
@@ -416,13 +453,13 @@ def choose(averaged, best, others, retina, config, seen=None, test=None):
         by_region = jax.tree_util.tree_map(  # exactly the region's command while t == 0
             lambda a, b: jnp.where(t == 0, a, b), region, turned(region, region_turns[t], config.finger_length))
         cand = jax.tree_util.tree_map(lambda a, b: jnp.where(i < n_turn, a, b), by_turn, by_region)
-        need = ~ok & cand.valid
-        x, y, width, ok_c = jax.lax.cond(
+        need = need & cand.valid
+        x, y, width, ok_c, grade_c, score_c = jax.lax.cond(
             jnp.any(need), lambda c: _fit_lanes(pictures, c, config),
-            lambda c: (c.x, c.y, c.width, jnp.zeros_like(ok)), cand)
-        take = need & ok_c
+            lambda c: (c.x, c.y, c.width, no, grade0, score0), cand)
+        take = need & ok_c & ((grade_c > grade) | ((grade_c == grade) & (score_c > score)))
         out = jax.tree_util.tree_map(lambda a, b: jnp.where(take, b, a), out, cand._replace(x=x, y=y, width=width))
-        return (out, ok | take, regs), None
+        return (out, jnp.where(take, grade_c, grade), jnp.where(take, score_c, score), regs), None
 
-    (out, ok, _), _ = jax.lax.scan(step, (out, ok, regs), jnp.arange(n_steps))
-    return out._replace(valid=ok)
+    (out, grade, _, _), _ = jax.lax.scan(step, (averaged, grade0, score0, regs), jnp.arange(n_steps))
+    return out._replace(valid=grade >= 0)

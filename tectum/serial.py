@@ -319,12 +319,15 @@ def _motor(retina, c, d, e, membership, strength, config, shape, seen=None, regi
         return out._replace(valid=bool(ok_avg or ok_best))
     ramps = edge_ramps(retina)
     others = lambda: _regional(c, held, gx, gy, regions, strength, config)
-    for cand in _fit.candidates(averaged, others, config.finger_length, np):  # the first with a sound pose, as tectum.fit.choose
+    found, rank = averaged._replace(valid=False), None  # as tectum.fit.choose: the best (grade, score)
+    for cand in _fit.candidates(averaged, others, config.finger_length, np):  # until a clean full-hand pose
         if cand.valid:
-            x, y, width, ok = fit(retina, ramps, cand, config, seen)
-            if ok:
-                return cand._replace(x=x, y=y, width=width, valid=True)
-    return averaged._replace(valid=False)
+            x, y, width, ok, grade, score = fit(retina, ramps, cand, config, seen)
+            if ok and (rank is None or (grade, score) > rank):
+                found, rank = cand._replace(x=x, y=y, width=width, valid=True), (grade, score)
+            if rank is not None and rank[0] == _fit.FULL + _fit.CLEAN:
+                break
+    return found
 
 
 def edge_ramps(retina):
@@ -357,7 +360,7 @@ def edge_ramps(retina):
 
 def fit(retina, ramps, command, config, seen=None):
     """``tectum.fit.fit`` in numpy, for one command on ``retina [H, W]`` with its ``edge_ramps`` (and
-    the squares ``seen``, default all): ``(x, y, width, ok)`` (Python floats, a bool). The frame images
+    the squares ``seen``, default all): ``(x, y, width, ok, grade, score)`` (``tectum.fit.best_pose``). The frame images
     are built from the list of edge squares; the poses are read by ``tectum.fit.poses`` itself."""
     ds, dt, ws = _fit.pose_grid(config.max_opening)
     s, t, _, _ = _fit.frame(float(config.max_opening), float(config.finger_length), float(config.finger_width))
@@ -378,11 +381,12 @@ def fit(retina, ramps, command, config, seen=None):
         img = np.where(hit, ramp, img)
     if seen is not None:
         inside = inside & np.asarray(seen, bool)[ii, jj]
-    scores = _fit.poses(np.where(inside, img, 0.0), np.where(inside, 0.0, 1.0), config.hand, np)
-    wi, si, ti = np.unravel_index(int(np.argmax(scores)), scores.shape)  # first maximum, as jnp.argmax
+    scores, grades = _fit.poses(np.where(inside, img, 0.0), np.where(inside, 0.0, 1.0), config.hand, np)
+    best, ok, grade, score = _fit.best_pose(scores, grades, np)
+    wi, si, ti = np.unravel_index(int(best), scores.shape)
     x = command.x + ds[si] * c - dt[ti] * sn
     y = command.y + ds[si] * sn + dt[ti] * c
-    return float(x), float(y), float(ws[wi]), bool(np.isfinite(scores[wi, si, ti]))
+    return float(x), float(y), float(ws[wi]), bool(ok), int(grade), float(score)
 
 
 class Footprint(NamedTuple):

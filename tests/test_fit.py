@@ -123,9 +123,9 @@ def test_object_under_both_fingers_costs_what_the_frame_image_says(monkeypatch):
     S, T = np.meshgrid(s, t, indexing="ij")
     dark = (((np.abs(T) <= 1.5) & (S >= 0.5)) | ((np.abs(T) <= 2.7) & (S >= 3.0) & (S < 3.5))).astype(np.float32)
     unseen = np.zeros_like(dark)
-    with_cost, cost = fit.poses(dark, unseen, HAND, xp=np), fit.STRADDLE_COST
+    with_cost, cost = fit.poses(dark, unseen, HAND, xp=np)[0], fit.STRADDLE_COST
     monkeypatch.setattr(fit, "STRADDLE_COST", 0.0)
-    without = fit.poses(dark, unseen, HAND, xp=np)
+    without = fit.poses(dark, unseen, HAND, xp=np)[0]
     ds, dt, ws = fit.pose_grid(w_max)
     h2 = (1.0 / fit.SAMPLES) ** 2
     lesser = np.zeros(without.shape)
