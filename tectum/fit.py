@@ -106,6 +106,11 @@ FULL_FRAC = 0.20
 # (``choose``).
 CLEAN_RATIO = 0.9
 FULL, CLEAN = 1, 2
+# After the first candidates most lanes have their pose: a candidate that at most 1 / COMPACT of the
+# lanes still need is fitted on those lanes alone (``choose``), so a lane searching on does not make
+# the whole pass pay for its search (batch 32 of bench.reflex's family pool, per scene against
+# fit=False: every lane fitted 2.5-3.0x, at most 1/8 gathered 1.20x, at most 1/32 1.14x)
+COMPACT = 32
 MARGIN = 0.25  # strip inside each finger's face and the palm whose darkness costs MARGIN_COST
 MARGIN_COST = 4.0
 BRUSH_COST = 20.0  # per square of darkness under a finger or the palm (a sound pose allows a little)
@@ -440,6 +445,21 @@ def choose(averaged, best, others, retina, config, seen=None, test=None):
     grade0 = jnp.full_like(averaged.x, -1, jnp.int32)
     score0 = jnp.full_like(averaged.x, -jnp.inf)
 
+    few = 0 if retina.ndim == 2 else retina.shape[-1] // COMPACT
+
+    def fit_needed(c, need):
+        """The fit of ``c`` on the lanes that ``need`` it: where at most ``few`` lanes do, on those
+        alone (gathered, fitted, scattered back; the other lanes' results are not read), else on all."""
+        if few < 1:
+            return _fit_lanes(pictures, c, config)
+
+        def gathered(c):
+            at = jnp.argsort(~need, stable=True)[:few]  # the lanes that need it first
+            sub = _fit_lanes(pictures[at], jax.tree_util.tree_map(lambda v: v[at], c), config)
+            return tuple(a.at[at].set(b) for a, b in zip((c.x, c.y, c.width, no, grade0, score0), sub))
+
+        return jax.lax.cond(jnp.sum(need) <= few, gathered, lambda c: _fit_lanes(pictures, c, config), c)
+
     def step(carry, i):
         out, grade, score, regs = carry  # the best pose so far: grade -1 where none is sound
         need = grade < FULL + CLEAN  # a lane stops at its first clean full-hand pose
@@ -455,7 +475,7 @@ def choose(averaged, best, others, retina, config, seen=None, test=None):
         cand = jax.tree_util.tree_map(lambda a, b: jnp.where(i < n_turn, a, b), by_turn, by_region)
         need = need & cand.valid
         x, y, width, ok_c, grade_c, score_c = jax.lax.cond(
-            jnp.any(need), lambda c: _fit_lanes(pictures, c, config),
+            jnp.any(need), lambda c: fit_needed(c, need),
             lambda c: (c.x, c.y, c.width, no, grade0, score0), cand)
         take = need & ok_c & ((grade_c > grade) | ((grade_c == grade) & (score_c > score)))
         out = jax.tree_util.tree_map(lambda a, b: jnp.where(take, b, a), out, cand._replace(x=x, y=y, width=width))
