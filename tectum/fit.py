@@ -20,8 +20,8 @@ Each pose is sound when its fingers and palm lie on (nearly) empty retina and it
 reaching into its inner half, by CONVENTIONS.md's reading as fractions of each part's area (fingers
 and palm at most 6% covered, slot at least 20%, inner half at least 4%; the fit holds fingers and palm
 to 5%, a margin for the picture's edge error): the fit is judged as the project judges a grasp on
-the true shape, so a wide opening on a small object is not sound. Among the sound poses the winner
-has the largest
+the true shape, so a wide opening on a small object is not sound. Among the sound poses of the
+highest grade (below) the winner has the largest
 
   score = inner + slot - MARGIN_COST (darkness within ``MARGIN`` inside the fingers and the palm)
           - BRUSH_COST (darkness under the fingers and the palm) + OPEN_GAIN w - MOVE_COST (|ds| + |dt|)
@@ -46,11 +46,22 @@ or on squares it did not see (``seen``), is unknown, not empty (CONVENTIONS.md):
 the seen mask as a fourth channel, the fingers and the palm together may reach at most
 ``tectum.hand.UNSEEN_TOL`` onto unknown ground, and the slot finds no object there.
 
-Candidates (``candidates``, ``choose``): the averaged command first; where it has no sound pose, it
-turned by each of ``TURNS[1:]`` about its slot centre, then each orientation's winning region's command
-(``regional``: when negative information vetoes the chosen region, the next regions of the selection
-answer, strongest first), then those turned by each of ``REGION_TURNS``. The later candidates are
-fitted only where a lane of the pass still needs them. Measurements: docs/measurements.md,
+Full hand before fingertips, clean before costly. Each sound pose has a grade (``poses``): ``FULL``
+where it is a full-hand grasp (the slot's inner half, by the palm, holds object on ``FULL_FRAC`` of
+its area; else a fingertip grasp), plus ``CLEAN`` where its costs take at most ``1 - CLEAN_RATIO``
+of what it holds. A neighbourhood's winner is its pose of highest grade, then score (``best_pose``).
+In physics (native trials on the training splits) clean full-hand poses held 154 / 158, the others
+much less (a tight part's end taken at the fingertips, or a pose whose score the object under both
+fingers has cut, lands on the object): so fingertips are taken only where "a full hand grip is
+impossible" (the paper), and a costly pose only where no clean one is found.
+
+Candidates (``candidates``, ``choose``): the averaged command first, it turned by each of
+``TURNS[1:]`` about its slot centre, then each orientation's winning region's command (``regional``:
+when negative information vetoes the chosen region, the next regions of the selection answer,
+strongest first), then those turned by each of ``REGION_TURNS``. A lane stops at its first clean
+full-hand pose; else the best (grade, then score) of all answers, and with no sound pose the command
+is not valid. The later candidates are fitted only where a lane of the pass still needs them, on
+those lanes alone where they are few (``COMPACT``). Measurements: docs/measurements.md,
 bench/results/real_failure_modes.md.
 
 Offset of a half-plane edge: for a unit square and unit normal ``n``, ``a = max(|n_x|, |n_y|)``,
@@ -95,12 +106,12 @@ INNER_FRAC = 0.04  # the slot's inner half on at least this much of its area
 # (the paper: fingertips "when it is shaped so that a full hand grip is impossible"). Calibrated on
 # the training splits' trials (fit's reading at each sound pose tried, native MuJoCo): rgb_train
 # inner half >= 20% held 82 / 83, under 20% 31 / 67 (a tight part's end taken at the fingertips: the
-# hand lands on it as it widens); urdf_train 107 / 109 and 52 / 57 (docs/measurements.md).
+# hand lands on it as it widens); urdf_train 105 / 109 and 52 / 57 (real_failure_modes.md).
 FULL_FRAC = 0.20
 # A clean pose: its costs (margins, brushes, object under both fingers, the move) take at most
 # 1 - CLEAN_RATIO of what it holds (``score >= CLEAN_RATIO (inner + slot)``). Calibrated likewise, held
 # of the sound poses tried on rgb_train / urdf_train: clean full-hand 37 / 37 and 117 / 121, clean
-# fingertip 6 / 8 and 47 / 48, other full-hand 69 / 83 and 17 / 27, other fingertip 22 / 46 and 2 / 5.
+# fingertip 6 / 8 and 47 / 48, other full-hand 69 / 83 and 17 / 27, other fingertip 24 / 46 and 5 / 8.
 # A pose's grade (``poses``) orders them so: FULL for a full-hand grasp plus CLEAN for a clean one. The
 # candidates are searched until a clean full-hand pose is found; else the best found answers
 # (``choose``).
@@ -402,16 +413,18 @@ def candidates(averaged, others, finger_length: float, xp=jnp):
 
 
 def choose(averaged, best, others, retina, config, seen=None, test=None):
-    """The first of ``candidates(averaged, others)`` that has a sound pose, fitted, else not valid.
-    ``averaged``, ``best``: ``GraspCommand`` with leaves ``[*lanes]``; ``others``: a callable giving
-    each orientation's winning region's command, leaves ``[n_orient, *lanes]``, strongest first
-    (``regional``); ``retina``, ``seen``: ``[H, W, *lanes]`` (at most one lane axis).
+    """The first of ``candidates(averaged, others)`` whose fitted pose is a clean full-hand grasp, else
+    the fitted candidate of highest (grade, score) (the earliest of equals), else not valid (module
+    docstring). ``averaged``, ``best``: ``GraspCommand`` with leaves ``[*lanes]``; ``others``: a
+    callable giving each orientation's winning region's command, leaves ``[n_orient, *lanes]``,
+    strongest first (``regional``); ``retina``, ``seen``: ``[H, W, *lanes]`` (at most one lane axis).
 
     The candidates are one ``lax.scan`` (one fit in the program, not one a
-    candidate); each is fitted only where some lane still lacks a sound pose (a ``lax.cond`` on the
-    whole pass of lanes: on the drawn families the averaged command almost always fits, and the pass
-    skips the rest; under ``vmap`` both branches run, with the same result); the regional commands are
-    computed likewise only where a lane still needs them.
+    candidate); each is fitted only where some lane still lacks a clean full-hand pose (a ``lax.cond``
+    on the whole pass of lanes: on the drawn families the averaged command almost always gives one,
+    and the pass skips the rest; under ``vmap`` both branches run, with the same result), on the few
+    lanes alone where at most ``1 / COMPACT`` of them need it; the regional commands are computed
+    likewise only where a lane still needs them.
 
     With ``config.fit`` off, or with a ``test`` of its own (the height reflex's), the bare command meets
     the footprint veto instead: the averaged command if ``test`` (default ``tectum.hand.clear``) passes
