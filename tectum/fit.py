@@ -20,8 +20,8 @@ Each pose is sound when its fingers and palm lie on (nearly) empty retina and it
 reaching into its inner half, by CONVENTIONS.md's reading as fractions of each part's area (fingers
 and palm at most 6% covered, slot at least 20%, inner half at least 4%; the fit holds fingers and palm
 to 5%, a margin for the picture's edge error): the fit is judged as the project judges a grasp on
-the true shape, so a wide opening on a small object is not sound. Among the sound poses the winner
-has the largest
+the true shape, so a wide opening on a small object is not sound. Among the sound poses of the
+highest grade (below) the winner has the largest
 
   score = inner + slot - MARGIN_COST (darkness within ``MARGIN`` inside the fingers and the palm)
           - BRUSH_COST (darkness under the fingers and the palm) + OPEN_GAIN w - MOVE_COST (|ds| + |dt|)
@@ -51,11 +51,22 @@ must hold ``INNER_FRAC + INNER_NOISE noise`` of its area and the fingers and the
 ``FINGER_FRAC - FINGER_NOISE noise``: a pose is judged on more than the noise could give (issue 14;
 0 noise: the thresholds above).
 
-Candidates (``candidates``, ``choose``): the averaged command first; where it has no sound pose, it
-turned by each of ``TURNS[1:]`` about its slot centre, then each orientation's winning region's command
-(``regional``: when negative information vetoes the chosen region, the next regions of the selection
-answer, strongest first), then those turned by each of ``REGION_TURNS``. The later candidates are
-fitted only where a lane of the pass still needs them. Measurements: docs/measurements.md,
+Full hand before fingertips, clean before costly. Each sound pose has a grade (``poses``): ``FULL``
+where it is a full-hand grasp (the slot's inner half, by the palm, holds object on ``FULL_FRAC`` of
+its area; else a fingertip grasp), plus ``CLEAN`` where its costs take at most ``1 - CLEAN_RATIO``
+of what it holds. A neighbourhood's winner is its pose of highest grade, then score (``best_pose``).
+In physics (native trials on the training splits) clean full-hand poses held 154 / 158, the others
+much less (a tight part's end taken at the fingertips, or a pose whose score the object under both
+fingers has cut, lands on the object): so fingertips are taken only where "a full hand grip is
+impossible" (the paper), and a costly pose only where no clean one is found.
+
+Candidates (``candidates``, ``choose``): the averaged command first, it turned by each of
+``TURNS[1:]`` about its slot centre, then each orientation's winning region's command (``regional``:
+when negative information vetoes the chosen region, the next regions of the selection answer,
+strongest first), then those turned by each of ``REGION_TURNS``. A lane stops at its first clean
+full-hand pose; else the best (grade, then score) of all answers, and with no sound pose the command
+is not valid. The later candidates are fitted only where a lane of the pass still needs them, on
+those lanes alone where they are few (``COMPACT``). Measurements: docs/measurements.md,
 bench/results/real_failure_modes.md.
 
 Offset of a half-plane edge: for a unit square and unit normal ``n``, ``a = max(|n_x|, |n_y|)``,
@@ -80,8 +91,8 @@ from tectum.hand import UNSEEN_TOL, clear, clear_each
 from tectum.select import awkwardness, pool
 
 
-__all__ = ["edge_ramps", "sub_square", "fit", "turned", "regional", "candidates", "choose", "poses", "frame", "pose_grid", "STAND_OFFS",
-           "SIDE_SHIFTS", "OPENINGS_FRACTION", "SAMPLES", "GRAD_EPS", "PART_EPS"]
+__all__ = ["edge_ramps", "sub_square", "fit", "best_pose", "turned", "regional", "candidates", "choose", "poses", "frame", "pose_grid", "STAND_OFFS",
+           "SIDE_SHIFTS", "OPENINGS_FRACTION", "SAMPLES", "GRAD_EPS", "PART_EPS", "FULL_FRAC", "CLEAN_RATIO", "FULL", "CLEAN"]
 
 SAMPLES = 8  # frame-image samples per unit length (the edge model is resolved to 1/8 square)
 STAND_OFFS = tuple(0.25 * k for k in range(-4, 11))  # palm moved along the approach: -1 .. +2.5
@@ -95,6 +106,27 @@ FINGER_FRAC = 0.05  # a finger covers at most this much of its area with object
 PALM_FRAC = 0.05  # the palm likewise
 SLOT_FRAC = 0.20  # the slot holds object on at least this much of its area
 INNER_FRAC = 0.04  # the slot's inner half on at least this much of its area
+# A full-hand grasp: the slot's inner half (by the palm) holds object on at least this much of its
+# area; a sound pose with less is a fingertip grasp, taken only where no candidate has a full-hand one
+# (the paper: fingertips "when it is shaped so that a full hand grip is impossible"). Calibrated on
+# the training splits' trials (fit's reading at each sound pose tried, native MuJoCo): rgb_train
+# inner half >= 20% held 82 / 83, under 20% 31 / 67 (a tight part's end taken at the fingertips: the
+# hand lands on it as it widens); urdf_train 105 / 109 and 52 / 57 (real_failure_modes.md).
+FULL_FRAC = 0.20
+# A clean pose: its costs (margins, brushes, object under both fingers, the move) take at most
+# 1 - CLEAN_RATIO of what it holds (``score >= CLEAN_RATIO (inner + slot)``). Calibrated likewise, held
+# of the sound poses tried on rgb_train / urdf_train: clean full-hand 37 / 37 and 117 / 121, clean
+# fingertip 6 / 8 and 47 / 48, other full-hand 69 / 83 and 17 / 27, other fingertip 24 / 46 and 5 / 8.
+# A pose's grade (``poses``) orders them so: FULL for a full-hand grasp plus CLEAN for a clean one. The
+# candidates are searched until a clean full-hand pose is found; else the best found answers
+# (``choose``).
+CLEAN_RATIO = 0.9
+FULL, CLEAN = 1, 2
+# After the first candidates most lanes have their pose: a candidate that at most 1 / COMPACT of the
+# lanes still need is fitted on those lanes alone (``choose``), so a lane searching on does not make
+# the whole pass pay for its search (batch 32 of bench.reflex's family pool, per scene against
+# fit=False: every lane fitted 2.5-3.0x, at most 1/8 gathered 1.20x, at most 1/32 1.14x)
+COMPACT = 32
 MARGIN = 0.25  # strip inside each finger's face and the palm whose darkness costs MARGIN_COST
 MARGIN_COST = 4.0
 BRUSH_COST = 20.0  # per square of darkness under a finger or the palm (a sound pose allows a little)
@@ -221,9 +253,12 @@ def _prefix_sums(v, xp):
 
 
 def poses(dark, unseen, hand, xp=jnp, noise=0.0):
-    """Score of every pose of the static grid, ``[n_w, n_s, n_t]`` (``pose_grid``'s openings, stand-offs,
-    side shifts), ``-inf`` where the pose is not sound (module docstring), from the frame images
-    ``dark``, ``unseen`` ``[Ns, Nt]`` (``frame``'s sample grid). ``xp``: ``jax.numpy`` for the sheets,
+    """``(scores, grades)``: the score of every pose of the static grid, ``[n_w, n_s, n_t]`` (``pose_grid``'s
+    openings, stand-offs, side shifts), ``-inf`` where the pose is not sound (module docstring), and its
+    grade (int32): ``FULL`` if it is a full-hand grasp (the slot's inner half, by the palm, holds
+    object on at least ``FULL_FRAC`` of its area; else a fingertip grasp), plus ``CLEAN`` if it is
+    clean (its score at least ``CLEAN_RATIO`` of its slot's and inner half's darkness); from the frame
+    images ``dark``, ``unseen`` ``[Ns, Nt]`` (``frame``'s sample grid). ``xp``: ``jax.numpy`` for the sheets,
     ``numpy`` for the serial organisation (``tectum.serial``): one reading of the poses for both.
 
     A pose is sound when each finger holds at most ``FINGER_FRAC`` of its area dark and the palm
@@ -256,7 +291,7 @@ def poses(dark, unseen, hand, xp=jnp, noise=0.0):
     palm_frac = xp.maximum(PALM_FRAC - FINGER_NOISE * noise, MIN_FRAC)
     inner_frac = INNER_FRAC + INNER_NOISE * noise
     move = np.abs(np.asarray(ds))[:, None] + np.abs(np.asarray(dt))[None, :]
-    scores = []
+    scores, grades = [], []
     for w in ws:
         hw = w / 2
         slot, inner = rect(0.0, l, -hw, hw)[0], rect(0.0, l / 2, -hw, hw)[0]
@@ -268,13 +303,16 @@ def poses(dark, unseen, hand, xp=jnp, noise=0.0):
         ok = ((left <= finger_frac * l * fw) & (right <= finger_frac * l * fw)
               & (palm <= palm_frac * fw * (w + 2 * fw)) & (unseen_parts <= UNSEEN_TOL)
               & (slot >= SLOT_FRAC * l * w) & (inner >= inner_frac * l / 2 * w))
+        full = ok & (inner >= FULL_FRAC * l / 2 * w)
         score = (inner + slot - MARGIN_COST * margin - BRUSH_COST * (left + right + palm + unseen_parts)
                  + OPEN_GAIN * w - MOVE_COST * move - STRADDLE_COST * xp.minimum(left, right))
         # on the score's grid of SCORE_STEP: poses whose scores tie in exact arithmetic tie in float32
         # too, in the sheets and in the serial lists alike (the first in grid order wins), rather than
         # rounding (sums in another order) choosing between them
-        scores.append(xp.where(ok, xp.round(score / SCORE_STEP) * SCORE_STEP, -xp.inf))
-    return xp.stack(scores)
+        score = xp.round(score / SCORE_STEP) * SCORE_STEP
+        scores.append(xp.where(ok, score, -xp.inf))
+        grades.append(FULL * full.astype(xp.int32) + CLEAN * (ok & (score >= CLEAN_RATIO * (inner + slot))).astype(xp.int32))
+    return xp.stack(scores), xp.stack(grades)
 
 
 def fit(picture: jax.Array, command, config, noise=0.0):
@@ -286,21 +324,32 @@ def fit(picture: jax.Array, command, config, noise=0.0):
       config: ``ReflexConfig`` (the hand).
       noise: scalar, the adaptation's sensor-noise estimate (``poses``).
     Returns:
-      ``(x, y, width, ok)`` scalars: the fitted palm centre and opening, and whether any pose of the
-      neighbourhood is sound (the angle is the command's).
+      ``(x, y, width, ok, grade, score)`` scalars: the fitted palm centre and opening, whether any pose
+      of the neighbourhood is sound, and the winner's grade and score (``best_pose``; the angle is the
+      command's).
     """
     ds, dt, ws = pose_grid(config.max_opening)
     s, t, _, _ = frame(float(config.max_opening), float(config.finger_length), float(config.finger_width))
     dark, unseen = _frame_image(picture, command.x, command.y, command.theta, s, t)
-    scores = poses(dark, unseen, config.hand, noise=noise)
+    best, ok, grade, score = best_pose(*poses(dark, unseen, config.hand, noise=noise))
     n_s, n_t = len(ds), len(dt)
-    best = jnp.argmax(scores.reshape(-1))  # the first maximum in (opening, stand-off, shift) order
     wi, si, ti = best // (n_s * n_t), (best // n_t) % n_s, best % n_t
     d_s, d_t = jnp.asarray(ds, jnp.float32)[si], jnp.asarray(dt, jnp.float32)[ti]
     c, sn = jnp.cos(command.theta), jnp.sin(command.theta)
     x = command.x + d_s * c - d_t * sn
     y = command.y + d_s * sn + d_t * c
-    return x, y, jnp.asarray(ws, jnp.float32)[wi], jnp.isfinite(scores.reshape(-1)[best])
+    return x, y, jnp.asarray(ws, jnp.float32)[wi], ok, grade, score
+
+
+def best_pose(scores, grades, xp=jnp):
+    """``(index, sound, grade, score)``: the flat index of the winning pose of ``poses``' ``scores``
+    and ``grades`` (``[n_w, n_s, n_t]``): the highest grade among the sound poses, then the highest
+    score (the first maximum in (opening, stand-off, shift) order); whether it is sound, its grade and
+    its score. ``xp``: ``jax.numpy`` or ``numpy``."""
+    scores, grades = scores.reshape(-1), grades.reshape(-1)
+    top = xp.max(xp.where(xp.isfinite(scores), grades, -1))
+    best = xp.argmax(xp.where(grades == top, scores, -xp.inf))
+    return best, xp.isfinite(scores[best]), grades[best], scores[best]
 
 
 def turned(command, turn, finger_length: float, xp=jnp):
@@ -385,17 +434,19 @@ def candidates(averaged, others, finger_length: float, xp=jnp):
 
 
 def choose(averaged, best, others, retina, config, seen=None, test=None, noise=None):
-    """The first of ``candidates(averaged, others)`` that has a sound pose, fitted, else not valid.
-    ``averaged``, ``best``: ``GraspCommand`` with leaves ``[*lanes]``; ``others``: a callable giving
-    each orientation's winning region's command, leaves ``[n_orient, *lanes]``, strongest first
-    (``regional``); ``retina``, ``seen``: ``[H, W, *lanes]`` (at most one lane axis); ``noise``:
-    ``[*lanes]``, the adaptation's sensor-noise estimate (default 0: ``poses``).
+    """The first of ``candidates(averaged, others)`` whose fitted pose is a clean full-hand grasp, else
+    the fitted candidate of highest (grade, score) (the earliest of equals), else not valid (module
+    docstring). ``averaged``, ``best``: ``GraspCommand`` with leaves ``[*lanes]``; ``others``: a
+    callable giving each orientation's winning region's command, leaves ``[n_orient, *lanes]``,
+    strongest first (``regional``); ``retina``, ``seen``: ``[H, W, *lanes]`` (at most one lane axis);
+    ``noise``: ``[*lanes]``, the adaptation's sensor-noise estimate (default 0: ``poses``).
 
     The candidates are one ``lax.scan`` (one fit in the program, not one a
-    candidate); each is fitted only where some lane still lacks a sound pose (a ``lax.cond`` on the
-    whole pass of lanes: on the drawn families the averaged command almost always fits, and the pass
-    skips the rest; under ``vmap`` both branches run, with the same result); the regional commands are
-    computed likewise only where a lane still needs them.
+    candidate); each is fitted only where some lane still lacks a clean full-hand pose (a ``lax.cond``
+    on the whole pass of lanes: on the drawn families the averaged command almost always gives one,
+    and the pass skips the rest; under ``vmap`` both branches run, with the same result), on the few
+    lanes alone where at most ``1 / COMPACT`` of them need it; the regional commands are computed
+    likewise only where a lane still needs them.
 
     With ``config.fit`` off, or with a ``test`` of its own (the height reflex's), the bare command meets
     the footprint veto instead: the averaged command if ``test`` (default ``tectum.hand.clear``) passes
@@ -427,11 +478,29 @@ def choose(averaged, best, others, retina, config, seen=None, test=None, noise=N
     # a cond must vary over the same mesh axes (tests/test_sharding.py, tests/test_distributed.py)
     lane_zeros = lambda s: jnp.broadcast_to(jnp.zeros_like(averaged.x, s.dtype), s.shape)
     regs = jax.tree_util.tree_map(lane_zeros, shape)
-    out, ok = averaged, jnp.zeros_like(averaged.valid)
+    no = jnp.zeros_like(averaged.valid)
+    grade0 = jnp.full_like(averaged.x, -1, jnp.int32)
+    score0 = jnp.full_like(averaged.x, -jnp.inf)
+
+    few = 0 if retina.ndim == 2 else retina.shape[-1] // COMPACT
+
+    def fit_needed(c, need):
+        """The fit of ``c`` on the lanes that ``need`` it: where at most ``few`` lanes do, on those
+        alone (gathered, fitted, scattered back; the other lanes' results are not read), else on all."""
+        if few < 1:
+            return _fit_lanes(pictures, c, config, noise)
+
+        def gathered(c):
+            at = jnp.argsort(~need, stable=True)[:few]  # the lanes that need it first
+            sub = _fit_lanes(pictures[at], jax.tree_util.tree_map(lambda v: v[at], c), config, noise[at])
+            return tuple(a.at[at].set(b) for a, b in zip((c.x, c.y, c.width, no, grade0, score0), sub))
+
+        return jax.lax.cond(jnp.sum(need) <= few, gathered, lambda c: _fit_lanes(pictures, c, config, noise), c)
 
     def step(carry, i):
-        out, ok, regs = carry
-        regs = jax.lax.cond((i == n_turn) & jnp.any(~ok & averaged.valid), lambda r: others(), lambda r: r, regs)
+        out, grade, score, regs = carry  # the best pose so far: grade -1 where none is sound
+        need = grade < FULL + CLEAN  # a lane stops at its first clean full-hand pose
+        regs = jax.lax.cond((i == n_turn) & jnp.any(need & averaged.valid), lambda r: others(), lambda r: r, regs)
         by_turn = jax.tree_util.tree_map(  # exactly the averaged command at step 0
             lambda a, b: jnp.where(i == 0, a, b), averaged,
             turned(averaged, turns[jnp.minimum(i, n_turn - 1)], config.finger_length))
@@ -441,13 +510,13 @@ def choose(averaged, best, others, retina, config, seen=None, test=None, noise=N
         by_region = jax.tree_util.tree_map(  # exactly the region's command while t == 0
             lambda a, b: jnp.where(t == 0, a, b), region, turned(region, region_turns[t], config.finger_length))
         cand = jax.tree_util.tree_map(lambda a, b: jnp.where(i < n_turn, a, b), by_turn, by_region)
-        need = ~ok & cand.valid
-        x, y, width, ok_c = jax.lax.cond(
-            jnp.any(need), lambda c: _fit_lanes(pictures, c, config, noise),
-            lambda c: (c.x, c.y, c.width, jnp.zeros_like(ok)), cand)
-        take = need & ok_c
+        need = need & cand.valid
+        x, y, width, ok_c, grade_c, score_c = jax.lax.cond(
+            jnp.any(need), lambda c: fit_needed(c, need),
+            lambda c: (c.x, c.y, c.width, no, grade0, score0), cand)
+        take = need & ok_c & ((grade_c > grade) | ((grade_c == grade) & (score_c > score)))
         out = jax.tree_util.tree_map(lambda a, b: jnp.where(take, b, a), out, cand._replace(x=x, y=y, width=width))
-        return (out, ok | take, regs), None
+        return (out, jnp.where(take, grade_c, grade), jnp.where(take, score_c, score), regs), None
 
-    (out, ok, _), _ = jax.lax.scan(step, (out, ok, regs), jnp.arange(n_steps))
-    return out._replace(valid=ok)
+    (out, grade, _, _), _ = jax.lax.scan(step, (averaged, grade0, score0, regs), jnp.arange(n_steps))
+    return out._replace(valid=grade >= 0)

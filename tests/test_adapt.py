@@ -264,12 +264,12 @@ def test_fit_asks_for_more_evidence_under_noise(noise):
     inner = 2.0 * np.maximum(d_s + l / 2 - 4.625, 0.0)
     want = fingers_clear & (slot >= F.SLOT_FRAC * l * w) & (inner >= (F.INNER_FRAC + F.INNER_NOISE * noise) * l / 2 * w - 1e-9)
     assert want.any()
-    ser = F.poses(dark, unseen, hand, np, noise)
-    par = np.asarray(jax.jit(lambda a, b, n: F.poses(a, b, hand, noise=n))(
+    ser = F.poses(dark, unseen, hand, np, noise)[0]  # the scores (their grades: tests/test_fit.py)
+    par = np.asarray(jax.jit(lambda a, b, n: F.poses(a, b, hand, noise=n)[0])(
         jnp.asarray(dark, jnp.float32), jnp.asarray(unseen, jnp.float32), jnp.float32(noise)))
     np.testing.assert_array_equal(np.isfinite(ser), want)
     np.testing.assert_array_equal(np.isfinite(par), want)
     if noise:  # the tighter thresholds only withdraw poses; the scores of those kept are unchanged
-        base = F.poses(dark, unseen, hand, np, 0.0)
+        base = F.poses(dark, unseen, hand, np, 0.0)[0]
         assert want.sum() < np.isfinite(base).sum()
         np.testing.assert_array_equal(ser[want], base[want])
