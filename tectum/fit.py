@@ -276,43 +276,68 @@ def poses(dark, unseen, hand, xp=jnp, noise=0.0):
     sat = xp.pad(_prefix_sums(xp.stack([dark, unseen], -1), xp), ((1, 0), (1, 0), (0, 0))) * area
     step = SAMPLES // 4  # STAND_OFFS and SIDE_SHIFTS are 1/4 apart
     n_s, n_t = len(ds), len(dt)
+    span = step * (n_t - 1) + 1
+    by_row = {}  # the table's rows at (r + step i) for every stand-off i: [n_s, *, 2], per static r
 
     def corner(r, c):  # table at (r + step i, c + step k) for every (stand-off i, side shift k): [n_s, n_t, 2]
-        return sat[r:r + step * (n_s - 1) + 1:step, c:c + step * (n_t - 1) + 1:step]
+        if r not in by_row:
+            by_row[r] = sat[r:r + step * (n_s - 1) + 1:step]
+        rows = by_row[r]
+        if xp is np:
+            return rows[:, c:c + span:step]
+        return jax.lax.dynamic_slice_in_dim(rows, c, span, axis=1)[:, ::step]
 
-    def rect(s_a, s_b, t_a, t_b):  # (dark, unseen) area of [ds + s_a, ds + s_b) x [dt + t_a, dt + t_b)
-        r0, r1 = row(ds[0] + s_a), row(ds[0] + s_b)
-        c0, c1 = col(dt[0] + t_a), col(dt[0] + t_b)
-        v = corner(r1, c1) - corner(r0, c1) - corner(r1, c0) + corner(r0, c0)
-        return v[..., 0], v[..., 1]
-
+    # Each part's edges along the slot (static) and across it (one column per opening: ``cols``), so
+    # that one program reads every opening: a ``lax.map`` over the openings under JAX (the body
+    # compiled once, not once an opening), a loop under numpy.
+    hw = np.asarray(ws, np.float64) / 2
     m = MARGIN
+    parts = {"slot": (0.0, l, -hw, hw), "inner": (0.0, l / 2, -hw, hw), "left": (0.0, l, hw, hw + fw),
+             "right": (0.0, l, -hw - fw, -hw), "palm": (-fw, 0.0, -hw - fw, hw + fw),
+             "margin_left": (0.0, l, hw - m, hw), "margin_right": (0.0, l, -hw, -hw + m),
+             "margin_palm": (0.0, m, -hw + m, hw - m)}
+    cols = {k: np.array([[col(dt[0] + t) for t in ts] for ts in (t_a, t_b)], np.int32)
+            for k, (_, _, t_a, t_b) in parts.items()}
+    table = lambda v: np.asarray(v, np.float64) if xp is np else jnp.asarray(v, jnp.float32)
+    w_of = table(ws)
+    limits = {"slot": table(SLOT_FRAC * l * np.asarray(ws)), "full": table(FULL_FRAC * l / 2 * np.asarray(ws)),
+              "palm_span": table(np.asarray(ws) + 2 * fw), "open": table(OPEN_GAIN * np.asarray(ws))}
+    cols = {k: (v if xp is np else jnp.asarray(v)) for k, v in cols.items()}
     finger_frac = xp.maximum(FINGER_FRAC - FINGER_NOISE * noise, MIN_FRAC)
     palm_frac = xp.maximum(PALM_FRAC - FINGER_NOISE * noise, MIN_FRAC)
     inner_frac = INNER_FRAC + INNER_NOISE * noise
     move = np.abs(np.asarray(ds))[:, None] + np.abs(np.asarray(dt))[None, :]
-    scores, grades = [], []
-    for w in ws:
-        hw = w / 2
-        slot, inner = rect(0.0, l, -hw, hw)[0], rect(0.0, l / 2, -hw, hw)[0]
-        (left, u_left), (right, u_right) = rect(0.0, l, hw, hw + fw), rect(0.0, l, -hw - fw, -hw)
-        palm, u_palm = rect(-fw, 0.0, -hw - fw, hw + fw)
-        margin = (rect(0.0, l, hw - m, hw)[0] + rect(0.0, l, -hw, -hw + m)[0]
-                  + rect(0.0, m, -hw + m, hw - m)[0])
+
+    def opening(i):  # (scores, grades) [n_s, n_t] of opening ws[i]
+        def rect(name):  # (dark, unseen) area of the part at every (stand-off, side shift)
+            s_a, s_b = parts[name][:2]
+            r0, r1 = row(ds[0] + s_a), row(ds[0] + s_b)
+            c0, c1 = cols[name][0][i], cols[name][1][i]
+            v = corner(r1, c1) - corner(r0, c1) - corner(r1, c0) + corner(r0, c0)
+            return v[..., 0], v[..., 1]
+
+        w = w_of[i]
+        slot, inner = rect("slot")[0], rect("inner")[0]
+        (left, u_left), (right, u_right), (palm, u_palm) = rect("left"), rect("right"), rect("palm")
+        margin = rect("margin_left")[0] + rect("margin_right")[0] + rect("margin_palm")[0]
         unseen_parts = u_left + u_right + u_palm
         ok = ((left <= finger_frac * l * fw) & (right <= finger_frac * l * fw)
-              & (palm <= palm_frac * fw * (w + 2 * fw)) & (unseen_parts <= UNSEEN_TOL)
-              & (slot >= SLOT_FRAC * l * w) & (inner >= inner_frac * l / 2 * w))
-        full = ok & (inner >= FULL_FRAC * l / 2 * w)
+              & (palm <= palm_frac * fw * limits["palm_span"][i]) & (unseen_parts <= UNSEEN_TOL)
+              & (slot >= limits["slot"][i]) & (inner >= inner_frac * l / 2 * w))
+        full = ok & (inner >= limits["full"][i])
         score = (inner + slot - MARGIN_COST * margin - BRUSH_COST * (left + right + palm + unseen_parts)
-                 + OPEN_GAIN * w - MOVE_COST * move - STRADDLE_COST * xp.minimum(left, right))
+                 + limits["open"][i] - MOVE_COST * move - STRADDLE_COST * xp.minimum(left, right))
         # on the score's grid of SCORE_STEP: poses whose scores tie in exact arithmetic tie in float32
         # too, in the sheets and in the serial lists alike (the first in grid order wins), rather than
         # rounding (sums in another order) choosing between them
         score = xp.round(score / SCORE_STEP) * SCORE_STEP
-        scores.append(xp.where(ok, score, -xp.inf))
-        grades.append(FULL * full.astype(xp.int32) + CLEAN * (ok & (score >= CLEAN_RATIO * (inner + slot))).astype(xp.int32))
-    return xp.stack(scores), xp.stack(grades)
+        grade = FULL * full.astype(xp.int32) + CLEAN * (ok & (score >= CLEAN_RATIO * (inner + slot))).astype(xp.int32)
+        return xp.where(ok, score, -xp.inf), grade
+
+    if xp is np:
+        scores, grades = zip(*(opening(i) for i in range(len(ws))))
+        return np.stack(scores), np.stack(grades)
+    return jax.lax.map(opening, jnp.arange(len(ws)))
 
 
 def fit(picture: jax.Array, command, config, noise=0.0):
