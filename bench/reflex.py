@@ -69,7 +69,9 @@ def scene_pool(n: int, source: str, seed: int = 0) -> tuple[np.ndarray, str]:
     if source in ("sim", "auto"):
         from tectum.sim import scenes
         per = -(-n // len(FAMILIES))
-        r = [s.retina for f in FAMILIES for s in scenes.generate(f, per, seed)]
+        by_family = [[s.retina for s in scenes.generate(f, per, seed)] for f in FAMILIES]
+        # round robin over the families: every prefix (a batch of the first b scenes) holds the same mix
+        r = [fam[i] for i in range(per) for fam in by_family]
         return np.stack(r[:n]).astype(np.float32), "tectum.sim.scenes: " + ", ".join(FAMILIES)
     return synthetic_retinas(n, seed), "synthetic bars"
 

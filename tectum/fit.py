@@ -124,9 +124,10 @@ CLEAN_RATIO = 0.9
 FULL, CLEAN = 1, 2
 # After the first candidates most lanes have their pose: a candidate that at most 1 / COMPACT of the
 # lanes still need is fitted on those lanes alone (``choose``), so a lane searching on does not make
-# the whole pass pay for its search (batch 32 of bench.reflex's family pool, per scene against
-# fit=False: every lane fitted 2.5-3.0x, at most 1/8 gathered 1.20x, at most 1/32 1.14x)
-COMPACT = 32
+# the whole pass pay for its search. On a batch of every family (``too_wide``'s lanes search every
+# candidate) 1 / 4 took half the time of 1 / 32 per scene (94 -> 50 ms at batch 32 on a loaded CPU,
+# the same commands on 96 scenes); at batch 32 and under 4 lanes no pass is gathered.
+COMPACT = 4
 MARGIN = 0.25  # strip inside each finger's face and the palm whose darkness costs MARGIN_COST
 MARGIN_COST = 4.0
 BRUSH_COST = 20.0  # per square of darkness under a finger or the palm (a sound pose allows a little)
