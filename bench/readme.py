@@ -99,9 +99,11 @@ def real_table(runs):
             if m != "reflex" and m not in baselines:
                 baselines.append(m)
     rate = lambda d: _fmt(d["rate"], 2) if d["rate"] is not None else "-"
-    rows = ["| split (objects, graspable) | exhaustive pose held | reflex (sound / held) | reflex: rest declined or "
-            "failing | withheld would hold | issued fails | " + " | ".join(f"{m} (sound / held)" for m in baselines) + " |",
-            "|---" * (len(baselines) + 6) + "|"]
+    count = lambda d: f"{d['count']}/{d['of']}" if d else "-"  # '-': a run from before the figure existed
+    rows = ["| split (objects, graspable) | exhaustive pose held | reflex (sound / held) | reflex held where the "
+            "exhaustive pose held | reflex: rest declined or failing | withheld would hold | issued fails | "
+            + " | ".join(f"{m} (sound / held)" for m in baselines) + " |",
+            "|---" * (len(baselines) + 7) + "|"]
     for run, base in runs:
         s = run["summary"]
         rf, c = s["methods"]["reflex"], s["calibration"]
@@ -110,7 +112,8 @@ def real_table(runs):
             b = (base or {}).get("summary", {}).get("methods", {}).get(m)
             cells.append(f"{rate(b['graspable_sound'])} / {rate(b['graspable_held'])}" if b else "-")
         rows.append(f"| {run['split']} ({s['n']}, {s['graspable']}) | {rate(s['exhaustive_on_shape_held_given_graspable'])} | "
-                    f"{rate(rf['graspable_sound'])} / {rate(rf['graspable_held'])} | {rate(rf['ungraspable_declined_or_failing'])} | "
+                    f"{rate(rf['graspable_sound'])} / {rate(rf['graspable_held'])} | {count(rf.get('held_where_search_held'))} | "
+                    f"{rate(rf['ungraspable_declined_or_failing'])} | "
                     f"{c['withheld_would_hold']['count']}/{c['withheld_would_hold']['of']} | "
                     f"{c['issued_fails']['count']}/{c['issued_fails']['of']} | " + " | ".join(cells) + " |")
     first = runs[0][0]

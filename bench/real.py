@@ -27,7 +27,9 @@ Per object (``records`` in the JSON; the split's objects in ``sim.objects.load``
 
 Summary (``done_means``): of objects with a sound grasp by the exhaustive search on the true shape
 (``graspable``), the share the reflex grasps soundly (true shape) and the share held in native trials;
-of the others, the share declined or failing in physics; calibration: how often the reflex withholds a
+of the others, the share declined or failing in physics; ``held_where_search_held``: of the graspable
+objects whose exhaustive pose held in its trial (what physics confirms this hand can hold), the share
+each method holds; calibration: how often the reflex withholds a
 command that would have held, and how often it issues one that fails. Targets (issue 8): >= 0.97 sound,
 >= 0.95 held, >= 0.95 declined-or-failing. The JSON is rewritten after every chunk of objects, so a
 time-boxed or killed run keeps what it measured.
@@ -205,6 +207,7 @@ def summarise(records, methods):
         sr = np.array([r[m]["sound_retina"] for r in records], bool)
         h = np.array([r[m]["held"] for r in records], bool)
         per[m] = {"graspable_sound": _rate(st, g), "graspable_held": _rate(h, g),
+                  "held_where_search_held": _rate(h, g & ex_held),
                   "ungraspable_declined_or_failing": _rate(~v | ~h, ~g),
                   "sound_true": _rate(st, np.ones_like(g)), "sound_retina": _rate(sr, np.ones_like(g)),
                   "held": _rate(h, np.ones_like(g)), "valid": _rate(v, np.ones_like(g))}

@@ -13,6 +13,7 @@ def _rec(name, graspable, valid, held, forced=None, finger=0.0, sound=True, ex_h
          "exhaustive_on_shape": {"sound": graspable, "held": ex_held and graspable, "command": [25.0, 25.0, 0.0, 5.0],
                                  "n_sound": 10, "true_footprint": dict(FP)},
          "reflex": {"command": [25.0, 25.0, 0.0, 4.0], "valid": valid, "held": held and valid, "sound_true": sound and valid,
+                    "sound_retina": sound and valid,
                     "sound_true_ignoring_valid": sound, "true_footprint": fp, "blocked": False,
                     "retina_footprint": {"slot": 10.0, "inner": 2.0, "left": 0.5, "right": 0.0, "palm": 0.0}}}
     if forced is not None:
@@ -41,6 +42,16 @@ def test_calibration_counts():
     assert "| issued | 1 | 1 |" in real.calibration_markdown({"split": "rgb_train"}, rep)
 
 
+def test_summary_counts_held_where_the_search_held():
+    """``held_where_search_held``: of the graspable objects whose exhaustive pose held, the share the
+    reflex held (a, c's search held, b's and the ungraspable d's did not; the reflex held a and b)."""
+    recs = [_rec("a", True, True, True), _rec("b", True, True, True, ex_held=False),
+            _rec("c", True, False, False), _rec("d", False, True, True, sound=False)]
+    s = real.summarise(recs, ["reflex"])
+    assert s["methods"]["reflex"]["held_where_search_held"] == {"rate": 0.5, "count": 1, "of": 2}
+    assert s["methods"]["reflex"]["graspable_held"] == {"rate": 2 / 3, "count": 2, "of": 3}
+
+
 def test_readme_real_rows_take_the_reflex_from_the_fit_run(tmp_path, monkeypatch):
     """bench.readme's real-object table: the reflex's numbers from ``real_<split>_fit.json`` where it
     exists (the reflex as it ships), the baselines from ``real_<split>.json``; a split with only a fit
@@ -50,8 +61,8 @@ def test_readme_real_rows_take_the_reflex_from_the_fit_run(tmp_path, monkeypatch
     from bench import readme
 
     def run(split, methods, sound, held, g=4):
-        rate = lambda k: {"rate": k / g, "count": k, "of": g}
-        per = {m: {"graspable_sound": rate(sound), "graspable_held": rate(held),
+        rate = lambda k, of=g: {"rate": k / of, "count": k, "of": of}
+        per = {m: {"graspable_sound": rate(sound), "graspable_held": rate(held), "held_where_search_held": rate(min(held, 3), 3),
                    "ungraspable_declined_or_failing": {"rate": 1.0, "count": 1, "of": 1}} for m in methods}
         return {"split": split, "seed": 0, "cell_cm": 1.0, "methods": methods, "machine": {"platform": "cpu"},
                 "reflex_config": "fit" if methods == ["reflex"] else "veto (fit=False)",
@@ -67,5 +78,5 @@ def test_readme_real_rows_take_the_reflex_from_the_fit_run(tmp_path, monkeypatch
     rows = [line for line in readme.real_table(readme.real_runs()).splitlines() if line.startswith("| ")]
     assert "exhaustive (sound / held)" in rows[0]
     urdf, rgb = rows[1], rows[2]
-    assert urdf.startswith("| urdf_val (5, 4) | 0.75 | 1 / 1 |") and urdf.endswith("| - |")
-    assert rgb.startswith("| rgb_train (5, 4) | 0.75 | 0.75 / 0.5 |") and rgb.endswith("| 0.25 / 0.25 |")
+    assert urdf.startswith("| urdf_val (5, 4) | 0.75 | 1 / 1 | 3/3 |") and urdf.endswith("| - |")
+    assert rgb.startswith("| rgb_train (5, 4) | 0.75 | 0.75 / 0.5 | 2/3 |") and rgb.endswith("| 0.25 / 0.25 |")
