@@ -48,7 +48,8 @@ from bench import _common, baselines
 from tectum import GraspCommand, ReflexConfig
 from tectum.hand import FINGER_TOL, INNER_MIN, PALM_TOL, SLOT_MIN, footprint
 from tectum.sim import objects as so
-from tectum.sim.trials import TrialConfig
+from tectum.raster import polygon_area
+from tectum.sim.trials import MIN_OBJECT_AREA, MIN_OBJECT_SIZE, TrialConfig
 
 TARGETS = {"graspable_sound": 0.97, "graspable_held": 0.95, "ungraspable_declined_or_failing": 0.95}
 
@@ -118,6 +119,17 @@ def _held_part(obj, command, rcfg):
     s_, t_ = d @ [math.cos(th), math.sin(th)], d @ [-math.sin(th), math.cos(th)]
     return {"held_width": float(t_.max() - t_.min()), "held_length": float(s_.max() - s_.min()),
             "held_from": float(s_.min()), "held_to": float(s_.max())}
+
+
+def _unresolved_piece(obj):
+    """Why the trials cannot model ``obj`` (a piece of its silhouette thinner or smaller than the
+    simulated world resolves: ``sim.trials.MIN_OBJECT_SIZE`` / ``MIN_OBJECT_AREA``), or ``""``."""
+    for p in obj.polygons:
+        span = np.ptp(np.asarray(p, float), 0)  # retina units: the trials' centimetres
+        area = abs(polygon_area(np.asarray(p, float)))
+        if area < MIN_OBJECT_AREA or span.min() < MIN_OBJECT_SIZE:
+            return f"a piece of {span[0]:.3g} x {span[1]:.3g} cm, {area:.3g} cm^2: under what the trials resolve"
+    return ""
 
 
 def _extent(obj):
@@ -575,6 +587,10 @@ def main(argv=None):
                 continue
             if len(obj.polygons) > tcfg.max_objects:  # a silhouette in pieces: each piece a body in the trials
                 result["skipped"].append({"name": names[i], "reason": f"{len(obj.polygons)} separate pieces"})
+                continue
+            small = _unresolved_piece(obj)
+            if small:  # a sliver the simulated world cannot model (its trials would refuse the object)
+                result["skipped"].append({"name": names[i], "reason": small})
                 continue
             objs.append(obj)
         if objs:

@@ -1,6 +1,7 @@
 """bench.real's calibration report counts what it says: a hand-made run of five objects whose every
 outcome is known (no object set, no physics)."""
 import numpy as np
+import pytest
 
 from bench import real
 
@@ -80,3 +81,18 @@ def test_readme_real_rows_take_the_reflex_from_the_fit_run(tmp_path, monkeypatch
     urdf, rgb = rows[1], rows[2]
     assert urdf.startswith("| urdf_val (5, 4) | 0.75 | 1 / 1 | 3/3 |") and urdf.endswith("| - |")
     assert rgb.startswith("| rgb_train (5, 4) | 0.75 | 0.75 / 0.5 | 2/3 |") and rgb.endswith("| 0.25 / 0.25 |")
+
+
+def test_objects_with_a_piece_the_trials_cannot_model_are_named():
+    """A silhouette piece thinner than the simulated world resolves (``sim.trials.MIN_OBJECT_SIZE``)
+    makes ``bench.real`` skip the object with a reason, where the trials would refuse the whole chunk."""
+    from types import SimpleNamespace
+
+    from tectum.sim.trials import TrialConfig, grasp_trials
+
+    square = np.array([[20.0, 20.0], [26.0, 20.0], [26.0, 26.0], [20.0, 26.0]])
+    sliver = np.array([[30.0, 20.0], [30.05, 20.0], [30.05, 20.8], [30.0, 20.8]])
+    assert real._unresolved_piece(SimpleNamespace(polygons=[square])) == ""
+    assert "under what the trials resolve" in real._unresolved_piece(SimpleNamespace(polygons=[square, sliver]))
+    with pytest.raises(ValueError, match="resolves"):  # the trials' own check, which the skip mirrors
+        grasp_trials([[square, sliver]], np.array([[10.0, 23.0, 0.0, 4.0]]), TrialConfig(), engine="native")
