@@ -141,3 +141,42 @@ def test_object_under_both_fingers_costs_what_the_frame_image_says(monkeypatch):
     np.testing.assert_allclose((without - with_cost)[sound], cost * lesser[sound], atol=1e-3)
     assert lesser.reshape(-1)[np.argmax(with_cost.reshape(-1))] == 0
     assert lesser.reshape(-1)[np.argmax(without.reshape(-1))] > 0.05  # without the cost: both fingers on it
+
+
+def _picture_over(ramps, poly, k=16):
+    """The sub-square picture's darkness integrated over polygon ``poly`` (``k`` samples a unit)."""
+    from shapely import Polygon, contains_xy
+
+    p = Polygon(poly)
+    x0, y0, x1, y1 = p.bounds
+    xs = np.arange(math.floor(x0), math.ceil(x1), 1 / k) + 0.5 / k
+    ys = np.arange(math.floor(y0), math.ceil(y1), 1 / k) + 0.5 / k
+    x, y = np.meshgrid(xs, ys)
+    j, i = np.floor(x).astype(int), np.floor(y).astype(int)
+    a, b, c = (ramps[i, j, n] for n in range(3))
+    return float((np.clip(a * (x - j - 0.5) + b * (y - i - 0.5) + c, 0, 1) * contains_xy(p, x, y)).sum() / k ** 2)
+
+
+@pytest.mark.parametrize("side,turn,apex_s", [(5.6, math.pi / 4, 1.8), (6.0, math.pi / 4 + 0.1, 1.7),
+                                              (5.4, math.pi / 4 - 0.2, 2.0), (6.2, math.pi / 4, 1.9)])
+def test_a_corner_under_the_fingers_is_read_to_a_tenth_of_a_square(side, turn, apex_s):
+    """Issue 8's "knife edges": a body wider than the opening taken by its corner at the fingertips,
+    a flank under each finger. The sub-square picture puts each finger's and the inner half's object
+    area within a tenth of a square of the exact area (shapely, the oracle), the slot's within 0.15;
+    the half-plane model errs most at the apex square (measured: 0.06 at most on the fingers here,
+    0.00-0.06 at rgb_train's knife edges, docs/measurements.md). A tenth of a square is the
+    resolution the fit's 5% finger bar allows for; the knife edges pass the judge's bars by 0.00-0.02."""
+    pytest.importorskip("shapely")
+    from shapely import Polygon
+
+    from tectum.hand import parts, rect_polygon
+
+    body = rect_polygon(turn, (25.3, 24.8), (-side / 2, side / 2, -side / 2, side / 2))
+    ramps = np.asarray(fit.edge_ramps(jnp.asarray(rasterise([body], (50, 50)), jnp.float32)))
+    apex = body[np.argmin(body[:, 0])]  # the hand points +x at the corner nearest -x
+    origin = (apex[0] - apex_s, apex[1])
+    for name, rect in parts(5.0, 5.0, 1.0).items():
+        part = rect_polygon(0.0, origin, rect)
+        exact = Polygon(body).intersection(Polygon(part)).area
+        tol = 0.15 if name == "slot" else 0.1
+        assert _picture_over(ramps, part) == pytest.approx(exact, abs=tol), name
