@@ -118,9 +118,12 @@ def real_table(runs):
                     f"{c['issued_fails']['count']}/{c['issued_fails']['of']} | " + " | ".join(cells) + " |")
     first = runs[0][0]
     cfgs = sorted({r.get("reflex_config", "?") for r, _ in runs})
+    other = [f"{base['split']}'s first {base['summary']['n']}" for run, base in runs
+             if base and base is not run and base["summary"]["n"] != run["summary"]["n"]]
     rows += ["", f"{_where(first)}, native MuJoCo trials with each object's height and mass, {first['cell_cm']} cm a "
              f"square, seed {first['seed']}; reflex: {', '.join(cfgs)} (`real_<split>_fit.json`); baselines from "
-             "`real_<split>.json` (trials before `sim.world.feet`'s fix; '-': not run on that split)."]
+             "`real_<split>.json` (trials before `sim.world.feet`'s fix" + (f"; on their own objects: {', '.join(other)}" if other else "")
+             + "; '-': not run on that split)."]
     return "\n".join(rows)
 
 
