@@ -27,7 +27,9 @@ Per object (``records`` in the JSON; the split's objects in ``sim.objects.load``
 
 Summary (``done_means``): of objects with a sound grasp by the exhaustive search on the true shape
 (``graspable``), the share the reflex grasps soundly (true shape) and the share held in native trials;
-of the others, the share declined or failing in physics; calibration: how often the reflex withholds a
+of the others, the share declined or failing in physics; ``held_where_search_held``: of the graspable
+objects whose exhaustive pose held in its trial (what physics confirms this hand can hold), the share
+each method holds; calibration: how often the reflex withholds a
 command that would have held, and how often it issues one that fails. Targets (issue 8): >= 0.97 sound,
 >= 0.95 held, >= 0.95 declined-or-failing. The JSON is rewritten after every chunk of objects, so a
 time-boxed or killed run keeps what it measured.
@@ -46,7 +48,8 @@ from bench import _common, baselines
 from tectum import GraspCommand, ReflexConfig
 from tectum.hand import FINGER_TOL, INNER_MIN, PALM_TOL, SLOT_MIN, footprint
 from tectum.sim import objects as so
-from tectum.sim.trials import TrialConfig
+from tectum.raster import polygon_area
+from tectum.sim.trials import MIN_OBJECT_AREA, MIN_OBJECT_SIZE, TrialConfig
 
 TARGETS = {"graspable_sound": 0.97, "graspable_held": 0.95, "ungraspable_declined_or_failing": 0.95}
 
@@ -116,6 +119,17 @@ def _held_part(obj, command, rcfg):
     s_, t_ = d @ [math.cos(th), math.sin(th)], d @ [-math.sin(th), math.cos(th)]
     return {"held_width": float(t_.max() - t_.min()), "held_length": float(s_.max() - s_.min()),
             "held_from": float(s_.min()), "held_to": float(s_.max())}
+
+
+def _unresolved_piece(obj):
+    """Why the trials cannot model ``obj`` (a piece of its silhouette thinner or smaller than the
+    simulated world resolves: ``sim.trials.MIN_OBJECT_SIZE`` / ``MIN_OBJECT_AREA``), or ``""``."""
+    for p in obj.polygons:
+        span = np.ptp(np.asarray(p, float), 0)  # retina units: the trials' centimetres
+        area = abs(polygon_area(np.asarray(p, float)))
+        if area < MIN_OBJECT_AREA or span.min() < MIN_OBJECT_SIZE:
+            return f"a piece of {span[0]:.3g} x {span[1]:.3g} cm, {area:.3g} cm^2: under what the trials resolve"
+    return ""
 
 
 def _extent(obj):
@@ -205,6 +219,7 @@ def summarise(records, methods):
         sr = np.array([r[m]["sound_retina"] for r in records], bool)
         h = np.array([r[m]["held"] for r in records], bool)
         per[m] = {"graspable_sound": _rate(st, g), "graspable_held": _rate(h, g),
+                  "held_where_search_held": _rate(h, g & ex_held),
                   "ungraspable_declined_or_failing": _rate(~v | ~h, ~g),
                   "sound_true": _rate(st, np.ones_like(g)), "sound_retina": _rate(sr, np.ones_like(g)),
                   "held": _rate(h, np.ones_like(g)), "valid": _rate(v, np.ones_like(g))}
@@ -572,6 +587,10 @@ def main(argv=None):
                 continue
             if len(obj.polygons) > tcfg.max_objects:  # a silhouette in pieces: each piece a body in the trials
                 result["skipped"].append({"name": names[i], "reason": f"{len(obj.polygons)} separate pieces"})
+                continue
+            small = _unresolved_piece(obj)
+            if small:  # a sliver the simulated world cannot model (its trials would refuse the object)
+                result["skipped"].append({"name": names[i], "reason": small})
                 continue
             objs.append(obj)
         if objs:
