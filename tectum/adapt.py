@@ -56,6 +56,21 @@ on one retina ``[H, W, *lanes]`` (trailing lane axes are independent retinas):
      spread grey over bands two or more squares wide (``G`` 0.2 to 0.6). ``ramp`` rises from 0 at
      ``GREY_LOW`` to 1 at ``GREY_HIGH``.
 
+The fit's picture (``adapt(..., with_outline=True)``; ``tectum.fit``'s negative information) is the
+adapted retina with a share ``GREY_KEEP`` of the darkness the grey threshold of step 5 cut given back
+(``fit_picture``). The detectors read the thresholded retina, whose grey tails would excite them; the
+fit reads areas, and under defocus the tails are the object's own darkness, spilled over its outline
+by the optics (a blur moves darkness, it adds none), so cutting all of it leaves the outline thin and
+keeping all of it (the deconvolution restores only part of the edge) leaves it fat. At the clean
+retina's sound poses (rgb_train, 45 objects, docs/measurements.md) the thresholded picture reads the
+fingers within a few hundredths of the truth on average but the slot 1.3-1.5 squares and the inner half
+0.75-0.87 under it, and among its ~2,900 poses the fit picks those where the fingers read thinnest
+(every object lost at blur 0.5 and 1.0: a finger 0.30-0.46 squares on the true shape, read under
+0.25); with a third of the cut kept the fingers read 0.04-0.10 over the truth and the slot and the
+inner half still under it: each part errs on the side that declines rather than the side that
+collides. (Replaces a clearance that grew the outline by ``0.06 blur |grad y|``: with the graded fit
+it lost at blur 1.0.)
+
 The noise estimate ``sigma`` goes on to the fit (``adapt(..., with_outline=True)``): under noise a
 pose must be sound on more than the noise could give (``tectum.fit.poses``: the slot's inner half
 holds more object, the fingers and the palm less). Why there and not in the picture: at noise 0.1 the
@@ -88,7 +103,7 @@ import jax.numpy as jnp
 import numpy as np
 
 __all__ = ["adapt", "background", "noise_level", "greyness", "soft_threshold", "edge_spread", "blur_sigma",
-           "deblur", "wiener_taps", "outline", "OUTLINE_BLUR", "S0", "SPREAD_BIAS", "SIGMA_LOW", "SIGMA_HIGH", "PSF_RADIUS", "WIENER_RADIUS",
+           "deblur", "wiener_taps", "fit_picture", "GREY_KEEP", "S0", "SPREAD_BIAS", "SIGMA_LOW", "SIGMA_HIGH", "PSF_RADIUS", "WIENER_RADIUS",
            "WIENER_FREQS", "WIENER_LAMBDA", "WIENER_NOISE",
            "EDGE_EPS", "GREY_LOW", "GREY_HIGH", "OUTLIER", "MAX_BACKGROUND", "MAD_TO_SIGMA",
            "MEDIAN_RANGE", "MEDIAN_STEPS"]
@@ -110,9 +125,9 @@ WIENER_RADIUS, WIENER_FREQS = 5, 64  # the inverse filter's half-width (squares)
 # the filter's regularisation: a floor (its gain is at most 1 / (2 sqrt(lambda)), 3.5), and the noise's
 # share (tried: 0.02 + {10, 30, 100} sigma^2 and 0.005 - 0.1 alone; docs/measurements.md)
 WIENER_LAMBDA, WIENER_NOISE = 0.02, 100.0
-# the fit's clearance (``outline``): object area added per unit length of outline, per square of
-# estimated blur (screened on rgb_train: 0.06 and 0.12; docs/measurements.md)
-OUTLINE_BLUR = 0.06
+# the share of the grey threshold's cut that the fit's picture keeps (``fit_picture``; screened on
+# rgb_train and urdf_train at blur 0.5 / 1.0: 0.25, 0.35, 0.4, 0.5; docs/measurements.md)
+GREY_KEEP = 0.35
 # median |y - mean_3x3 y| of Gaussian noise of unit deviation: 0.6745 * sqrt(1 - 1/9)
 MAD_TO_SIGMA = 1.0 / (0.6745 * math.sqrt(8.0 / 9.0))
 
@@ -284,34 +299,12 @@ def deblur(y, sigma, noise, xp=jnp):
     return xp.where(sigma > 0, xp.clip(f, 0.0, 1.0), y)
 
 
-def outline(adapted, blur, noise, xp=jnp):
+def fit_picture(adapted, deblurred, xp=jnp):
     """The picture the fit reads (``tectum.fit``'s negative information), ``[H, W, *lanes]``: the
-    adapted retina ``adapted`` with its outline grown by a clearance in proportion to the optics'
-    estimated point spread ``blur [*lanes]`` (``blur_sigma``, squares) on a retina that reads no sensor
-    noise (``noise [*lanes]``, ``noise_level``, is 0): each square gains
-    ``OUTLINE_BLUR * blur * |grad y|`` (central differences, the sheet's edge squares repeated),
-    clipped to [0, 1]. Across a straight edge ``|grad y|`` sums to 1, so the object gains
-    ``OUTLINE_BLUR * blur`` squares of area per unit length of outline (less where the clip at 1
-    bites: on an exact edge about half of it), on the edge squares and the table squares beside
-    them. ``adapted`` itself where ``blur`` is 0 or ``noise`` is not: on an exact retina the identity.
-
-    Why: the deconvolution and the grey threshold leave a defocused outline thinner than the true
-    shape (rgb_train, blur 1.0, at the clean retina's sound poses the picture puts 0.033 squares less
-    object under a finger than the true shape does, and more than 0.05 less under a third of them),
-    and the fit, which allows a finger 5% of its area on the picture's object, picks among its poses
-    the ones where the picture reads thinnest. A clearance from the adaptation's own estimate of the
-    blur offsets that: docs/measurements.md (issue 14) has the screen. One that grows with the
-    noise estimate was tried too and lost soundness at every gain tried (the noise's error at the
-    edges is not a bias that room cures: more room only declines); and noise alone widens the edges'
-    spread (``edge_spread`` reads 0.6 squares at noise 0.1), so on a noisy retina the blur estimate
-    is partly noise and the clearance is left off."""
-    p = _pad(xp, adapted, 1, mode="edge")
-    h, w = adapted.shape[:2]
-    gx = (p[1:h + 1, 2:w + 2] - p[1:h + 1, 0:w]) / 2
-    gy = (p[2:h + 2, 1:w + 1] - p[0:h, 1:w + 1]) / 2
-    g = xp.sqrt(gx * gx + gy * gy + GRAD_FLOOR) - math.sqrt(GRAD_FLOOR)
-    gain = xp.where(noise > 0, 0.0, OUTLINE_BLUR * blur)
-    return xp.where(gain > 0, xp.clip(adapted + gain * g, 0.0, 1.0), adapted)
+    adapted retina ``adapted`` with ``GREY_KEEP`` of what the grey threshold cut from ``deblurred``
+    (the retina before it) given back, ``adapted + GREY_KEEP (deblurred - adapted)``: the identity
+    where the threshold cut nothing (an exact retina). Why: module docstring."""
+    return adapted + GREY_KEEP * (deblurred - adapted)
 
 
 def adapt(retina, config, xp=jnp, with_outline: bool = False):
@@ -322,12 +315,12 @@ def adapt(retina, config, xp=jnp, with_outline: bool = False):
       config: ``ReflexConfig``: ``adapt`` (static; ``False`` returns ``retina`` itself), ``surround``
         (static, squares), ``noise_gain`` and ``grey_threshold`` (traced gains).
       xp: ``jax.numpy`` (default) or ``numpy`` (the serial organisation).
-      with_outline: also return the fit's picture (``outline``; ``retina`` itself with the stage off)
+      with_outline: also return the fit's picture (``fit_picture``; ``retina`` itself with the stage off)
         and the sensor-noise estimate (``noise_level``; 0 with the stage off), which the fit's
         thresholds follow (``tectum.fit.poses``).
     Returns:
       ``[H, W, *lanes]``, table 0, black objects 1; the identity on an exact retina. With
-      ``with_outline``, ``(adapted, outline, noise)``: the pictures ``[H, W, *lanes]``, both the
+      ``with_outline``, ``(adapted, fit picture, noise)``: the pictures ``[H, W, *lanes]``, both the
       identity on an exact retina, and ``noise [*lanes]``, 0 there.
 
     Gradients hold the adaptation's state fixed: the table level ``b``, the neighbour bounds and the
@@ -349,6 +342,6 @@ def adapt(retina, config, xp=jnp, with_outline: bool = False):
     tau = config.noise_gain * noise
     y = xp.where(tau > 0, 1.0 - soft_threshold(1.0 - soft_threshold(y, tau, xp), tau, xp), y)
     blur = fixed(blur_sigma(y, xp))
-    y = deblur(y, blur, fixed(noise), xp)
-    y = soft_threshold(y, config.grey_threshold * ramp, xp)
-    return (y, outline(y, blur, fixed(noise), xp), fixed(noise)) if with_outline else y
+    deblurred = deblur(y, blur, fixed(noise), xp)
+    y = soft_threshold(deblurred, config.grey_threshold * ramp, xp)
+    return (y, fit_picture(y, deblurred, xp), fixed(noise)) if with_outline else y

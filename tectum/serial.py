@@ -30,7 +30,7 @@ structured arrays (``CELL``; d and e cells also carry their finger opening). The
 
 The retina's own adaptation (``tectum.adapt``, on by default) runs first, on numpy in float64: the
 same code as the parallel stage's, so serial and parallel read the same adapted retina (and the fit the same
-outline of it, ``tectum.adapt.outline``).
+picture of it, ``tectum.adapt.fit_picture``).
 
 Dense maps. Nothing here has the shape of the retina except the retina itself: the only whole-retina
 operations are the retina's adaptation, the finiteness check and listing the dark squares (a boolean

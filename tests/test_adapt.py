@@ -34,8 +34,9 @@ def _adapt_jax(retinas, config=CONFIG):
     return np.asarray(f(jnp.asarray(retinas), config))
 
 
-def _oracle(r, config=CONFIG):
-    """The module docstring's model written directly with sliding windows and ``np.median`` (float64)."""
+def _oracle(r, config=CONFIG, picture=False):
+    """The module docstring's model written directly with sliding windows and ``np.median`` (float64);
+    with ``picture``, the fit's picture instead of the adapted retina."""
     def win(x, rad, fn, mode="odd"):  # separable: rows, then columns, continued by odd reflection or edge
         for axis in (0, 1):
             pad = [(rad, rad) if a == axis else (0, 0) for a in (0, 1)]
@@ -77,7 +78,8 @@ def _oracle(r, config=CONFIG):
             y = ndimage.correlate1d(y, h / h.sum(), axis=axis, mode="nearest")
         y = np.clip(y, 0, 1)
     ramp = np.clip((g - A.GREY_LOW) / (A.GREY_HIGH - A.GREY_LOW), 0, 1)
-    return soft(y, float(config.grey_threshold) * ramp)
+    out = soft(y, float(config.grey_threshold) * ramp)
+    return out + A.GREY_KEEP * (y - out) if picture else out  # the fit's: a share of the cut kept
 
 
 def _camera(retinas, seed=0, **levels):
@@ -113,33 +115,28 @@ def test_numpy_equals_jax_equals_oracle(levels):
     ref = np.stack([_oracle(r) for r in x])
     np.testing.assert_allclose(par, ser, atol=NUMPY_JAX_TOL)
     np.testing.assert_allclose(ser, ref, atol=ORACLE_TOL)
+    pic = np.stack([A.adapt(r.astype(np.float64), CONFIG, xp=np, with_outline=True)[1] for r in x])
+    np.testing.assert_allclose(pic, np.stack([_oracle(r, picture=True) for r in x]), atol=ORACLE_TOL)
 
 
-def test_outline_grows_a_blurred_edge_by_its_clearance():
-    """The fit's picture (``outline``): across a defocused straight edge the object gains
-    ``OUTLINE_BLUR * blur`` squares of area per row, on the edge's squares only; blur 0 is the
-    identity; numpy (float64) and JAX (float32, lanes last) agree; with the stage off the fit reads
-    the raw retina."""
-    from scipy.special import ndtr
-
-    x = (np.arange(50) + 0.5)[None, :] - np.linspace(20.2, 23.7, 50)[:, None]  # an edge at a slant
-    edge = ndtr(x / 1.05)  # defocused by one square (and the squares' own box), dark on the right
-    blur = np.array([0.0, 0.5, 1.0])
-    y = np.repeat(edge[:, :, None], 3, -1)
-    ser = A.outline(y, blur, np.zeros(3), xp=np)
-    par = np.asarray(jax.jit(A.outline)(jnp.asarray(y, jnp.float32), jnp.asarray(blur, jnp.float32), jnp.zeros(3)))
-    np.testing.assert_allclose(par, ser, atol=1e-5)
-    np.testing.assert_array_equal(ser[..., 0], edge)
-    gain = (ser - y).sum(axis=1)  # [rows, lanes]: object area added per row
-    np.testing.assert_allclose(gain[5:-5, 1:], np.broadcast_to(A.OUTLINE_BLUR * blur[1:], (40, 2)), rtol=0.05)
-    far = np.abs(x) > 6  # the edge's squares and their neighbours gain, no other
-    assert np.all(np.abs(ser - y)[far] <= 1e-6)
-    np.testing.assert_array_equal(A.outline(y, blur, np.full(3, 0.01), xp=np), y)  # none on a noisy retina
+def test_fit_picture_keeps_a_share_of_the_grey_cut():
+    """The fit's picture (``fit_picture``) gives back ``GREY_KEEP`` of what the grey threshold cut: on a
+    defocused retina it holds more object than the adapted retina, and no less anywhere, and it is the
+    adapted retina where nothing was cut; numpy and JAX agree; with the stage off the fit reads the raw
+    retina."""
     r = _camera(_clean(1)[:2], seed=8, blur=1.0)
     off = A.adapt(r[0].astype(np.float64), CONFIG.replace(adapt=False), xp=np, with_outline=True)
     assert off[0] is off[1] and off[2] == 0.0
-    adapted, fit_picture, _ = A.adapt(r[0].astype(np.float64), CONFIG, xp=np, with_outline=True)
-    assert fit_picture.sum() > adapted.sum() and np.all(fit_picture >= adapted)
+    adapted, picture, _ = A.adapt(r[0].astype(np.float64), CONFIG, xp=np, with_outline=True)
+    assert picture.sum() > adapted.sum() + 1.0 and np.all(picture >= adapted)
+    cut = picture > adapted
+    assert np.all(adapted[cut] < 2 * float(CONFIG.grey_threshold))  # only where the soft threshold bit
+    lanes = jnp.moveaxis(jnp.asarray(r, jnp.float32), 0, -1)
+    par = jax.jit(lambda x: A.adapt(x, CONFIG, with_outline=True)[1])(lanes)
+    np.testing.assert_allclose(np.asarray(par)[..., 0], picture, atol=NUMPY_JAX_TOL)
+    y = np.linspace(0.0, 1.0, 11)
+    np.testing.assert_allclose(A.fit_picture(y, y, xp=np), y)  # nothing cut: the identity
+    np.testing.assert_allclose(A.fit_picture(np.zeros(3), np.full(3, 0.1), xp=np), A.GREY_KEEP * 0.1)
 
 
 def test_unbatched_equals_lanes():
