@@ -27,12 +27,32 @@ highest grade (below) the winner has the largest
           - BRUSH_COST (darkness under the fingers and the palm) + OPEN_GAIN w - MOVE_COST (|ds| + |dt|)
           - STRADDLE_COST min(darkness under the left finger, under the right one),
 
+and - PALM_GAP_COST (darkness under the palm or within ``PALM_GAP`` before it, across its width),
 so the hand takes as much of the object as deep as it can (a full-hand grasp wherever one exists: the
 inner half fills only when the palm is near the object, a fingertip grasp holds little there: this is
 the bias toward full-hand grasps), keeps its fingers clear of the object's edges and, where it cannot,
 at least one finger (an object under both is wider than the opening there, and blocks the descent in
-physics), opens as far as the neighbourhood allows, and moves no further from the averaged command
-than it must. No sound pose: the command is not valid (the object is declined).
+physics), stands its palm back off the object (below), opens as far as the neighbourhood allows, and
+moves no further from the averaged command than it must. No sound pose: the command is not valid (the
+object is declined).
+
+The palm stand-off. The palm row of the class a cells is the first piece of the paper's "negative
+information" (our choice where the paper is silent, ``tectum.detectors``: darkness where the palm
+would land suppresses the cell); here the same information places the palm. The palm plate comes
+down as low as the fingertips, so object under it stops the descent, however little of its area it
+covers: the 5% that soundness allows it is for the picture's edge error, not a place to put the palm.
+And the sub-square picture (a half-plane edge a square) cuts a sharp tip short, so a tip the picture
+shows just before the palm may lie under it. So darkness on the palm plate stood forward by
+``PALM_GAP`` (the palm and the strip before it, across the palm's width) costs ``PALM_GAP_COST`` a
+square, much more than the slot's gain: a pose that would come down on object, or on object just
+before it, stands back (or aside) to the nearest sound pose whose palm is clear; one with object
+there is taken only where no such pose is. Where the palm was clear and no object lay within
+``PALM_GAP`` of it the pose does not move; a full-hand grasp mostly had its object nearer, and now
+stands back by one or two stand-off steps (0.25-0.5). Measured (docs/measurements.md): on the height
+families (native trials, n = 64, seed 0) 12 of the 18 failures were the palm plate on a pointed tip
+covering 0.5-2.1% of its area (3 of them read clear by the picture even with no palm allowance); a
+strip of 0.25 held 10 of the 12, 0.375 and 0.5 all 12. The darkness reflex and the height reflex
+(``tectum.height``, which fits on the chosen slice's coverage) stand back alike.
 
 Sub-square precision. A boundary square's darkness proportion says how much of it the object covers;
 its neighbours say on which side. Each square is read as a half-plane edge: its normal is the
@@ -92,7 +112,7 @@ from tectum.select import awkwardness, pool
 
 
 __all__ = ["edge_ramps", "sub_square", "fit", "best_pose", "turned", "regional", "candidates", "choose", "poses", "frame", "pose_grid", "STAND_OFFS",
-           "SIDE_SHIFTS", "OPENINGS_FRACTION", "SAMPLES", "GRAD_EPS", "PART_EPS", "FULL_FRAC", "CLEAN_RATIO", "FULL", "CLEAN"]
+           "SIDE_SHIFTS", "OPENINGS_FRACTION", "PALM_GAP", "PALM_GAP_COST", "SAMPLES", "GRAD_EPS", "PART_EPS", "FULL_FRAC", "CLEAN_RATIO", "FULL", "CLEAN"]
 
 SAMPLES = 8  # frame-image samples per unit length (the edge model is resolved to 1/8 square)
 STAND_OFFS = tuple(0.25 * k for k in range(-4, 11))  # palm moved along the approach: -1 .. +2.5
@@ -149,6 +169,13 @@ PART_EPS = 1e-6
 # fingers 0.125 deep) declined 5 sound rgb_train objects for 2 more held. docs/measurements.md.
 SCORE_STEP = 1e-3  # poses' scores are compared on this grid (``poses``)
 STRADDLE_COST = 100.0  # per square of object under the less covered finger (100 and 400 chose alike)
+# The palm stand-off (module docstring): darkness on the palm plate moved forward by PALM_GAP (the palm,
+# -fw <= s <= PALM_GAP, across its width) costs PALM_GAP_COST a square, so the palm stands back from a
+# tip the picture may cut short. On the sample grid (1/8). Of the 12 pointed tips the palm landed on
+# (height families, n = 64, seed 0, native; docs/measurements.md) 0.25 held 10, 0.375 and 0.5 held 12;
+# 0.375 moved fewer commands of the 2-D families past half a square (28 of 144, against 63 at 0.5).
+PALM_GAP = 0.375
+PALM_GAP_COST = 100.0  # per square: above the slot's gain of one a square, as STRADDLE_COST
 # The averaged command turned about its slot centre, radians, in the order tried: the averaged angle of
 # cells 45 degrees apart lies up to ~25 degrees off a tight part's axis (docs/measurements.md).
 TURNS = tuple(math.radians(d) for d in (0, -8, 8, -16, 16, -24, 24))
@@ -267,7 +294,8 @@ def poses(dark, unseen, hand, xp=jnp, noise=0.0):
     onto unseen ones (what the retina does not show is unknown, not empty: CONVENTIONS.md), and the
     slot holds object on ``SLOT_FRAC`` of its area, its inner half on ``INNER_FRAC`` (unseen squares
     hold no object). Object under both fingers at once (wider than the opening within the fingers'
-    span, where the hand cannot come down round it) costs ``STRADDLE_COST`` a square of the lesser.
+    span, where the hand cannot come down round it) costs ``STRADDLE_COST`` a square of the lesser, and
+    object on the palm or within ``PALM_GAP`` before it ``PALM_GAP_COST`` a square (the palm stand-off).
     ``noise`` (a scalar, the adaptation's estimate of the sensor noise) tightens the finger, palm and
     inner-half thresholds by ``FINGER_NOISE noise`` and ``INNER_NOISE noise`` (module constants)."""
     l, fw, w_max = hand.finger_length, hand.finger_width, hand.max_opening
@@ -296,7 +324,7 @@ def poses(dark, unseen, hand, xp=jnp, noise=0.0):
     parts = {"slot": (0.0, l, -hw, hw), "inner": (0.0, l / 2, -hw, hw), "left": (0.0, l, hw, hw + fw),
              "right": (0.0, l, -hw - fw, -hw), "palm": (-fw, 0.0, -hw - fw, hw + fw),
              "margin_left": (0.0, l, hw - m, hw), "margin_right": (0.0, l, -hw, -hw + m),
-             "margin_palm": (0.0, m, -hw + m, hw - m)}
+             "margin_palm": (0.0, m, -hw + m, hw - m), "palm_zone": (-fw, PALM_GAP, -hw - fw, hw + fw)}
     cols = {k: np.array([[col(dt[0] + t) for t in ts] for ts in (t_a, t_b)], np.int32)
             for k, (_, _, t_a, t_b) in parts.items()}
     table = lambda v: np.asarray(v, np.float64) if xp is np else jnp.asarray(v, jnp.float32)
@@ -321,13 +349,15 @@ def poses(dark, unseen, hand, xp=jnp, noise=0.0):
         slot, inner = rect("slot")[0], rect("inner")[0]
         (left, u_left), (right, u_right), (palm, u_palm) = rect("left"), rect("right"), rect("palm")
         margin = rect("margin_left")[0] + rect("margin_right")[0] + rect("margin_palm")[0]
+        palm_zone = rect("palm_zone")[0]  # the palm stood forward by PALM_GAP: the stand-off
         unseen_parts = u_left + u_right + u_palm
         ok = ((left <= finger_frac * l * fw) & (right <= finger_frac * l * fw)
               & (palm <= palm_frac * fw * limits["palm_span"][i]) & (unseen_parts <= UNSEEN_TOL)
               & (slot >= limits["slot"][i]) & (inner >= inner_frac * l / 2 * w))
         full = ok & (inner >= limits["full"][i])
         score = (inner + slot - MARGIN_COST * margin - BRUSH_COST * (left + right + palm + unseen_parts)
-                 + limits["open"][i] - MOVE_COST * move - STRADDLE_COST * xp.minimum(left, right))
+                 + limits["open"][i] - MOVE_COST * move - STRADDLE_COST * xp.minimum(left, right)
+                 - PALM_GAP_COST * palm_zone)
         # on the score's grid of SCORE_STEP: poses whose scores tie in exact arithmetic tie in float32
         # too, in the sheets and in the serial lists alike (the first in grid order wins), rather than
         # rounding (sums in another order) choosing between them

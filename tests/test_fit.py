@@ -143,6 +143,42 @@ def test_object_under_both_fingers_costs_what_the_frame_image_says(monkeypatch):
     assert lesser.reshape(-1)[np.argmax(without.reshape(-1))] > 0.05  # without the cost: both fingers on it
 
 
+def test_object_before_the_palm_costs_what_the_frame_image_says(monkeypatch):
+    """``fit.poses`` charges ``PALM_GAP_COST`` a square of darkness on the palm plate stood forward by
+    ``PALM_GAP`` (``-fw <= s <= PALM_GAP`` across the palm's width), summed here sample by sample from
+    the frame image (oracle), in the numpy path and in the JAX path alike. A 3-wide bar from s = 0.5:
+    without the cost the winner brings its palm up to the bar's end (the inner half fills); with it the
+    palm stands back until nothing lies within ``PALM_GAP`` before it."""
+    import jax.numpy as jnp
+    from tectum.hand import HAND
+
+    l, fw, w_max = HAND.finger_length, HAND.finger_width, HAND.max_opening
+    s, t, _, _ = fit.frame(float(w_max), float(l), float(fw))
+    S, T = np.meshgrid(s, t, indexing="ij")
+    dark = ((np.abs(T) <= 1.5) & (S >= 0.5)).astype(np.float32)
+    unseen = np.zeros_like(dark)
+    with_cost, grades = fit.poses(dark, unseen, HAND, xp=np)
+    on_device, device_grades = (np.asarray(v) for v in fit.poses(jnp.asarray(dark), jnp.asarray(unseen), HAND))
+    np.testing.assert_allclose(on_device, with_cost, atol=1e-3)
+    np.testing.assert_array_equal(device_grades, grades)
+    cost = fit.PALM_GAP_COST
+    monkeypatch.setattr(fit, "PALM_GAP_COST", 0.0)
+    without = fit.poses(dark, unseen, HAND, xp=np)[0]
+    ds, dt, ws = fit.pose_grid(w_max)
+    h2 = (1.0 / fit.SAMPLES) ** 2
+    zone = np.zeros(without.shape)
+    for a, w in enumerate(ws):
+        for i, d_s in enumerate(ds):
+            for k, d_t in enumerate(dt):
+                near = (S >= d_s - fw) & (S < d_s + fit.PALM_GAP) & (np.abs(T - d_t) < w / 2 + fw)
+                zone[a, i, k] = dark[near].sum() * h2
+    sound = np.isfinite(without)
+    assert np.any(sound & (zone > 0.05)) and np.any(sound & (zone == 0))  # exercised both ways
+    np.testing.assert_allclose((without - with_cost)[sound], cost * zone[sound], atol=1e-3)
+    assert zone.reshape(-1)[np.argmax(with_cost.reshape(-1))] == 0
+    assert zone.reshape(-1)[np.argmax(without.reshape(-1))] > 0.05  # without the cost: palm at the bar
+
+
 def _picture_over(ramps, poly, k=16):
     """The sub-square picture's darkness integrated over polygon ``poly`` (``k`` samples a unit)."""
     from shapely import Polygon, contains_xy
