@@ -159,9 +159,9 @@ def same_command(a, b, pos=SAME_POS, ang=SAME_ANG, width=SAME_WIDTH, z=None) -> 
 
 def prism_agreement(n_per_family: int, seed: int) -> dict:
     """The height reflex on the exact coverage (``heights.coverage``) and on the mean-height map against
-    the darkness reflex in the same mode: both with the fit (the default; the darkness reflex's command
-    then stood back by the height reflex's palm gap, ``tectum.height.stand_back``, as the height
-    reflex's is: ``..._raw`` without it) and both with the footprint veto (``fit=False``)."""
+    the darkness reflex's own command in the same mode: both with the fit (the default; both stand the
+    palm off the object in the fit, ``tectum.fit.PALM_GAP``) and both with the footprint veto
+    (``fit=False``)."""
     pairs = standing_prisms(n_per_family, seed)
     retina = np.stack([r for _, r in pairs]).astype(np.float32)
     cov = np.stack([heights.coverage(b) for b, _ in pairs])
@@ -169,13 +169,11 @@ def prism_agreement(n_per_family: int, seed: int) -> dict:
     out = {"n": len(pairs), "seed": seed, "n_per_family": n_per_family}
     for mode, fit in (("fit", True), ("veto", False)):
         cfg = th.HeightConfig(reflex=th.HeightConfig().reflex.replace(fit=fit))
-        raw = tectum.reflex(retina, cfg.reflex)
-        dark = th.stand_back(retina, raw, cfg) if fit else raw
+        dark = tectum.reflex(retina, cfg.reflex)
         for k, h in (("coverage", th.reflex_coverage(cov, cfg)), ("height_map", tectum.reflex_height(hm, cfg))):
-            for name, d in ((f"{k}_vs_darkness_{mode}", dark),) + (((f"{k}_vs_darkness_{mode}_raw", raw),) if fit else ()):
-                same = same_command(d, h)
-                out[name] = {"same": int(same.sum()), "rate": float(same.mean()),
-                             "misses": [int(i) for i in np.flatnonzero(~same)]}
+            same = same_command(dark, h)
+            out[f"{k}_vs_darkness_{mode}"] = {"same": int(same.sum()), "rate": float(same.mean()),
+                                              "misses": [int(i) for i in np.flatnonzero(~same)]}
             low = np.abs(np.asarray(h.z) - cfg.levels[0]) < 1e-3
             out[f"{k}_{mode}_lowest_slice"] = float(low[np.asarray(h.valid)].mean())
     return out

@@ -162,7 +162,8 @@ class Footprint(NamedTuple):
 _SUB = 8  # quadrature points per unit length
 
 
-def footprint(retina: jax.Array, command, hand: Hand = HAND, seen=None, slot_retina=None) -> Footprint:
+def footprint(retina: jax.Array, command, hand: Hand = HAND, seen=None, slot_retina=None,
+              points: int = _SUB) -> Footprint:
     """Dark area under the slot, its inner half, both fingers and the palm for one command (on seen
     squares), and ``unseen``: the area of both fingers and the palm on squares the retina did not see.
 
@@ -172,10 +173,12 @@ def footprint(retina: jax.Array, command, hand: Hand = HAND, seen=None, slot_ret
       hand: the ``Hand`` (or a config carrying one).
       seen: ``[H, W]`` bool, the squares the retina saw (default: all); outside the retina is unseen.
       slot_retina: ``[H, W]``, what the slot and its inner half read (default: ``retina``; the height
-        reflex's grip sheet, where the fingers and palm read its obstacle sheet).
+        reflex's grip sheet, where the fingers and palm read its obstacle sheet), or a tuple of ``M``
+        such maps read at the same points (``slot`` and ``inner`` are then ``[M]``).
+      points: quadrature points per unit length (static; default ``_SUB``).
     Returns:
-      ``Footprint`` of scalars, in retina squares. Quadrature: ``_SUB`` points per unit along each
-      side of every part (exact up to the parts' edges, error below 1/_SUB of the perimeter).
+      ``Footprint`` of scalars, in retina squares. Quadrature: ``points`` points per unit along each
+      side of every part (exact up to the parts' edges, error below 1/points of the perimeter).
     """
     hand = as_hand(hand)
     h_, w_ = retina.shape
@@ -199,13 +202,14 @@ def footprint(retina: jax.Array, command, hand: Hand = HAND, seen=None, slot_ret
         if seen is not None:
             inside = inside & seen[ic, jc]
         area = jnp.abs((s1 - s0) * (t1 - t0))
-        val = jnp.where(inside, retina[ic, jc], 0.0)
+        read = jnp.stack([m[ic, jc] for m in retina]) if isinstance(retina, tuple) else retina[ic, jc]
+        val = jnp.where(inside, read, 0.0)
         # (dark area on seen squares, area on unseen squares)
-        return jnp.mean(val) * area, (1.0 - jnp.mean(inside.astype(jnp.float32))) * area
+        return jnp.mean(val, (-2, -1)) * area, (1.0 - jnp.mean(inside.astype(jnp.float32))) * area
 
-    n_l = int(math.ceil(_SUB * l))
-    n_f = int(math.ceil(_SUB * fw))
-    n_w = int(math.ceil(_SUB * (max_opening + 2 * fw)))
+    n_l = int(math.ceil(points * l))
+    n_f = int(math.ceil(points * fw))
+    n_w = int(math.ceil(points * (max_opening + 2 * fw)))
     left, right, palm = (overlap(0.0, l, half, half + fw, n_l, n_f), overlap(0.0, l, -half - fw, -half, n_l, n_f),
                          overlap(-fw, 0.0, -half - fw, half + fw, n_f, n_w))
     return Footprint(

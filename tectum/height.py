@@ -44,9 +44,9 @@ candidates) on the obstacle sheet of the slice the command was chosen at (the la
 per map), coverage above ``z_s``, with unknown squares unseen. For this purpose that sheet is a
 darkness retina: the slot must hold object above ``z``, a finger that goes down to ``z`` must find
 nothing above ``z`` under it, and the palm likewise (conservatively: the palm stops higher). The fit's
-fallback regions read the slices' class c mixed by the slice weights. Then the palm stands back
-``palm_gap`` from what lies just before it (``_palm_gap``: the palm plate reaches the fingertips'
-height, and the fit allows it 5% of its area on object). With ``fit=False``: the
+fallback regions read the slices' class c mixed by the slice weights. The fit's palm stand-off
+(``tectum.fit.PALM_GAP``) keeps the palm plate, which reaches the fingertips' height, off what stands
+taller than ``z``, as it keeps the darkness reflex's off the object. With ``fit=False``: the
 footprint veto on both sheets mixed alike (``clear``: fingers and palm off the obstacle sheet and off
 unknown squares, which count as unseen for ``tectum.hand.sound``, as does everything beyond the map;
 slot holding grip sheet). Flat objects lower than ``floor + grip`` never excite class a: the command
@@ -87,12 +87,12 @@ from tectum._lanes import command_from_openings, orient_finger_room, orient_sele
 from tectum._numerics import padded, shifted_sum
 from tectum.config import ReflexConfig
 from tectum.detectors import fire, kernel_radius, tap_program
-from tectum.hand import INNER_MIN, PALM_TOL, UNSEEN_TOL, footprint, sound
+from tectum.hand import footprint, sound
 from tectum.reflex import over_lanes, run_bucketed
 
 __all__ = ["HeightConfig", "HeightCommand", "HeightSheets", "occupancy", "coverage_levels", "coverage_of_map",
            "height_slices", "coverage_slices", "tongue_and_bound", "clear", "reflex_height", "reflex_coverage",
-           "height_sheets", "stand_back"]
+           "height_sheets"]
 
 
 class HeightCommand(NamedTuple):
@@ -118,7 +118,6 @@ class HeightConfig:
       floor: the lowest fingertip height, cm (the sim stops its fingertips 0.3 cm above the table).
       grip: the least object height above the fingertips worth closing on, cm (less is a pinch on a
         sliver; flat objects below ``floor + grip`` are declined).
-      palm_gap: how far the fitted palm stands back from object just before it, cm (``_palm_gap``; 0: not).
       raise_step, raise_to: the grasp heights a command may be raised to, ``floor + k raise_step`` up
         to ``raise_to`` cm (``_raise``; ``raise_to < floor + raise_step``: never raised).
     Traced:
@@ -128,7 +127,6 @@ class HeightConfig:
     n_slices: int = dataclasses.field(default=3, metadata=dict(static=True))
     floor: float = dataclasses.field(default=0.5, metadata=dict(static=True))
     grip: float = dataclasses.field(default=1.0, metadata=dict(static=True))
-    palm_gap: float = dataclasses.field(default=0.45, metadata=dict(static=True))
     raise_step: float = dataclasses.field(default=1.0, metadata=dict(static=True))
     raise_to: float = dataclasses.field(default=10.5, metadata=dict(static=True))
     bias_height: Any = 0.2
@@ -136,8 +134,8 @@ class HeightConfig:
     def __post_init__(self):
         if self.n_slices < 1 or not self.floor >= 0 or not self.grip > 0:
             raise ValueError("n_slices >= 1, floor >= 0 and grip > 0 are required")
-        if not self.palm_gap >= 0 or not self.raise_step > 0:
-            raise ValueError("palm_gap >= 0 and raise_step > 0 are required")
+        if not self.raise_step > 0:
+            raise ValueError("raise_step > 0 is required")
 
     @property
     def finger_depth(self) -> float:
@@ -344,7 +342,6 @@ def _stages(above, config: HeightConfig):
             retina = jnp.take_along_axis(per_slice, chosen[None, None, None], axis=2)[:, :, 0]
             cmd = command_from_openings(retina, tuple(map(mix, c)), o_left, o_right, None, strength, rc,
                                         known, region=region)
-            cmd = _palm_gap(retina, cmd, config, known)
         else:  # the footprint veto on both sheets, mixed
             cmd = command_from_openings((mix(grip_l), mix(obstacle_l)), region, o_left, o_right,
                                         (1.0,) * len(c), strength, rc, known, clear)
@@ -363,79 +360,10 @@ def _per_lane(f, *maps_and_leaves):
         *jax.tree_util.tree_leaves(maps_and_leaves))
 
 
-def _along(command, ds):
-    """``command`` with its palm moved ``ds`` along its approach ``theta``."""
-    return command._replace(x=command.x + ds * jnp.cos(command.theta), y=command.y + ds * jnp.sin(command.theta))
-
-
-def _palm_gap(obstacle, command, config: HeightConfig, known):
-    """The palm stood back ``config.palm_gap`` (cm) along the approach where the chosen slice's
-    obstacle sheet ``[H, W, L]`` shows object under the palm or within ``palm_gap`` in front of it.
-
-    Why: the palm plate reaches as low as the fingertips (``tectum.sim.world``), so anything taller
-    than ``z`` under it stops the descent. The fit (``tectum.fit``) allows the palm 5% of its area on
-    object (CONVENTIONS.md's reading), and its sub-square picture, a half-plane edge a square, cuts a
-    sharp corner short. On the height families (n = 64 a family, seed 0, native trials) 12 of the 18
-    grasps that failed where a sound one existed had the palm on a pointed bar's or a corner's tip (0.5
-    to 2% of its area on the true shape) and stopped on it; 0.125-0.25 cm back held 11 of them at
-    ``z = 0.5``, 0.5 cm back all 12 at every height tried (docs/measurements.md). The test reads the
-    retina's squares (``tectum.hand.footprint``: a partial square counts whole, so a corner inside it
-    is not missed). The stood-back hand is taken only if its palm (a new strip behind it) stays clear,
-    and the slot's inner half still holds ``tectum.hand.INNER_MIN``: its fingers lie where the palm and
-    the slot were. 0.45 cm: within the half-centimetre in which two commands are the same
-    (``bench._heights.SAME_POS``), so where the darkness reflex's palm is clear the two still agree."""
-    gap = config.palm_gap
-    if gap <= 0:
-        return command
-    hand = config.reflex.hand
-
-    def one(sheet, seen, cmd):
-        near = footprint(sheet, _along(cmd, gap), hand, seen).palm > 1e-3
-        back = _along(cmd, -gap)
-        f = footprint(sheet, back, hand, seen)
-        ok = (f.palm <= PALM_TOL) & (f.unseen <= UNSEEN_TOL) & (f.inner >= INNER_MIN)
-        take = near & ok & cmd.valid
-        return jax.tree_util.tree_map(lambda a, b: jnp.where(take, b, a), cmd, back)
-    return _per_lane(one, obstacle, known, command)
-
-
-@jax.jit
-def _stand_back(retina, command, seen, config):
-    flat = lambda a: jnp.moveaxis(a.reshape((-1,) + a.shape[-2:]), 0, -1)
-    leaves = jax.tree_util.tree_map(lambda v: jnp.asarray(v).reshape(-1), command)
-    out = _palm_gap(flat(retina), leaves, config, flat(seen))
-    return jax.tree_util.tree_map(lambda v, like: v.reshape(jnp.shape(like)), out, command)
-
-
-def stand_back(retina, command, config: HeightConfig | ReflexConfig = HeightConfig(), seen=None):
-    """The height reflex's palm gap (``_palm_gap``) applied to any command on a darkness retina
-    ``[..., H, W]`` (or an obstacle sheet), ``command`` leaves ``[...]`` (a ``GraspCommand`` or
-    ``HeightCommand``); ``seen`` bool like the retina (default all). On standing prisms the height
-    reflex's command is the darkness reflex's followed by this (``tests/test_height.py``)."""
-    config = _config(config)
-    retina = _check(retina)
-    seen = jnp.ones(retina.shape, bool) if seen is None else jnp.broadcast_to(jnp.asarray(seen, bool), retina.shape)
-    return _stand_back(retina, command, seen, config)
-
-
-_SLOT_POINTS = 10  # samples a side of the slot for ``_raise``'s reading (a half-or-not test, not a veto)
-
-
-def _slot_reading(maps, seen, command, hand):
-    """The mean of each of ``maps`` (``[H, W]`` each, coverage) over the slot of ``command``, sampled at
-    ``_SLOT_POINTS`` x ``_SLOT_POINTS`` points (the same points for every map; unseen squares and squares
-    beyond the map read 0): ``[len(maps)]``. Coarser than ``tectum.hand.footprint`` (1/8 square), and
-    one set of indices for all maps: the raise reads 13 levels a command."""
-    h, w = seen.shape
-    f = (jnp.arange(_SLOT_POINTS, dtype=jnp.float32) + 0.5) / _SLOT_POINTS
-    ss = hand.finger_length * f[:, None]
-    tt = (f[None, :] - 0.5) * jnp.clip(command.width, 0.0, hand.max_opening)
-    c, sn = jnp.cos(command.theta), jnp.sin(command.theta)
-    px, py = command.x + ss * c - tt * sn, command.y + ss * sn + tt * c
-    i, j = jnp.floor(py).astype(jnp.int32), jnp.floor(px).astype(jnp.int32)
-    ic, jc = jnp.clip(i, 0, h - 1), jnp.clip(j, 0, w - 1)
-    ok = (i >= 0) & (i < h) & (j >= 0) & (j < w) & seen[ic, jc]
-    return jnp.stack([jnp.mean(jnp.where(ok, jnp.clip(m[ic, jc], 0.0, 1.0), 0.0)) for m in maps])
+# Quadrature points per unit length of ``_raise``'s slot reading (``tectum.hand.footprint``): 10 along
+# the slot, 14 across; a half-or-not test of 13 levels a command, not a veto, so coarser than the
+# footprint test's 8 per unit.
+_SLOT_POINTS = 2
 
 
 def _raise(above, known, command, z, chosen, config: HeightConfig):
@@ -448,8 +376,8 @@ def _raise(above, known, command, z, chosen, config: HeightConfig):
     the 4 lobed blobs 9-14 cm tall held by their tongue at ``z = 0.5`` rose 3.8-4.1 cm (under the
     5 cm of a success) turning; at ``z = top - 4.5`` 3 of them held. Raising never puts a finger or the
     palm on anything: what stands above ``z'`` stands above ``z`` (coverage only shrinks with height),
-    and the hand at ``z`` was clear. The slot is read on the retina's squares (``_slot_reading``);
-    ``above`` is the tuple of coverage maps ``[H, W, L]``."""
+    and the hand at ``z`` was clear. The slot is read on the retina's squares (``tectum.hand.footprint``,
+    every level at the same ``_SLOT_POINTS`` points); ``above`` is the tuple of coverage maps ``[H, W, L]``."""
     raised = config.raised
     if not raised:
         return z
@@ -459,7 +387,8 @@ def _raise(above, known, command, z, chosen, config: HeightConfig):
     reach = tuple(at(h + config.finger_depth) for h in raised)
 
     def one(grip, reach, seen, cmd, chosen):
-        read = _slot_reading(grip + reach, seen, cmd, hand)
+        maps = tuple(jnp.clip(m, 0.0, 1.0) for m in grip + reach)
+        read = footprint(maps[0], cmd, hand, seen, slot_retina=maps, points=_SLOT_POINTS).slot
         held = read[:len(grip)][chosen]
         there = read[len(grip):] >= 0.5 * held
         return jnp.max(jnp.where(there, jnp.asarray(raised, jnp.float32), 0.0))

@@ -71,9 +71,10 @@ def test_height_reflex_gives_the_darkness_command_on_standing_prisms():
     single graspable families, two and three objects; 66 scenes): on their exact coverage the lowest
     slice's sheets are the darkness retina, so the height reflex gives the darkness reflex's command on
     at least the issue's 98%: with the fit (both defaults: the height reflex fits the hand on the chosen
-    slice's coverage above ``z``) and with the footprint veto (``fit=False`` for both). Read from the
-    mean-height map (the two-level model) at least 95%: the map does not say how much of a square a
-    thin bar covers where no square shows its top whole. Counts: docs/measurements.md."""
+    slice's coverage above ``z``, palm stand-off included, as the darkness reflex does) and with the
+    footprint veto (``fit=False`` for both). Read from the mean-height map (the two-level model) at
+    least 95% (measured 65 of 66 with the fit): the map does not say how much of a square a thin bar
+    covers where no square shows its top whole. Counts: docs/measurements.md."""
     pairs = _heights.standing_prisms(6, seed=21)
     r = np.stack([p[1] for p in pairs]).astype(np.float32)
     cov = np.stack([heights.coverage(b) for b, _ in pairs])
@@ -81,8 +82,6 @@ def test_height_reflex_gives_the_darkness_command_on_standing_prisms():
         cfg = CFG.replace(reflex=CFG.reflex.replace(fit=fit))
         d = tectum.reflex(r, cfg.reflex)
         h = height.reflex_coverage(cov, cfg)
-        if fit:  # the fitted hand's palm stands back from what lies just before it (height._palm_gap)
-            d = height.stand_back(r, d, cfg)
         same = _heights.same_command(d, h)
         assert same.mean() >= 0.98, f"fit={fit}: {same.sum()} of {len(same)}"
         # The grasp height: the lowest slice, or raised (``height._raise``) by whole steps to where the
@@ -196,7 +195,8 @@ def test_veto_reads_grip_under_the_slot_and_obstacle_under_the_hand():
 
 
 def test_flat_objects_are_declined():
-    sc = heights.generate_heights("flat", 12, seed=42)
+    # 8 scenes: the batch bucket of the stacked test's programs (tectum.reflex.bucket), compiled once
+    sc = heights.generate_heights("flat", 8, seed=42)
     h = tectum.reflex_height(np.stack([s.height for s in sc]))
     d = tectum.reflex(np.stack([s.retina for s in sc]).astype(np.float32))
     assert not np.any(np.asarray(h.valid))
