@@ -23,8 +23,8 @@ def test_a_stacked_block_rests_on_its_support_and_the_darkness_reflex_declines_i
     support; it rests since (measured against the old feet: docs/measurements.md)."""
     from tectum.sim import render
 
-    sc, objs, levels = _batch(["stacked"], 2, seed=61)
-    for polys, lv in zip(objs, levels):
+    sc, objs, levels = _batch(["stacked"], 4, seed=61)  # 4: the pointed-tip test's batch bucket
+    for polys, lv in zip(objs[:2], levels[:2]):
         away = (4.0, 4.0, 0.0, 3.0, 0.5)  # the hand closes on the empty corner of the table
         traj = render.simulate(polys, away, CFG, levels=lv)
         assert np.all(np.abs(traj.object_z[-1]) < 0.2)  # neither fell: the top stands on the base
@@ -61,8 +61,9 @@ def test_mjx_agrees_with_native_on_stacked_and_standing_trials():
     assert native.success.mean() >= 0.75
 
 
-# Pointed bars standing on the table on which the darkness reflex's fitted palm lands on the tip (the
-# height families, n = 64, seed 0: prisms 3, 5, 32 and tall 0; docs/measurements.md), (polygon, top).
+# Pointed bars standing on the table on which the fitted palm landed on the tip before the fit stood
+# it off (the height families, n = 64, seed 0: prisms 3, 5, 32 and tall 0; docs/measurements.md),
+# (polygon, top).
 POINTED = [
     ([[19.75, 32.196], [28.162, 34.746], [31.155, 37.683], [27.035, 38.462], [18.624, 35.912]], 9.2),
     ([[26.726, 23.609], [31.612, 27.325], [33.794, 30.831], [29.833, 29.663], [24.948, 25.947]], 5.24),
@@ -72,11 +73,14 @@ POINTED = [
 
 
 def test_the_palm_stands_off_a_pointed_tip_and_the_grasp_holds():
-    """The palm plate reaches as low as the fingertips: the fit's 5% allowance under the palm (and its
-    sub-square picture, which cuts a sharp tip short) put the darkness reflex's palm on these tips, and
-    the descent stopped there; the height reflex stands its palm back (``HeightConfig.palm_gap``) and
-    holds all four, within half a centimetre of the darkness reflex's command."""
+    """The palm plate reaches as low as the fingertips. The fit's 5% allowance under the palm, and its
+    sub-square picture, which cuts a sharp tip short, put both reflexes' palms on these tips, and the
+    descent stopped there (3 of 4 blocked). The fit's palm stand-off (``tectum.fit.PALM_GAP``) keeps
+    the palm plate off the true polygon (one keeps 0.06% of its area on a tip: the picture's error),
+    and both reflexes, with one command, hold all four in native trials."""
+    shapely = pytest.importorskip("shapely.geometry")
     from bench._heights import same_command
+    from tectum.hand import parts, rect_polygon
 
     sc = [heights.from_objects([type("O", (), {"polygons": [np.array(p)], "height": t})()]) for p, t in POINTED]
     objs = [[b.polygon for b in s.bodies] for s in sc]
@@ -84,7 +88,12 @@ def test_the_palm_stands_off_a_pointed_tip_and_the_grasp_holds():
     d = tectum.reflex(np.stack([s.retina for s in sc]).astype(np.float32))
     h = tectum.reflex_height(np.stack([s.height for s in sc]))
     assert same_command(d, h).all()
-    dark = trials.grasp_trials(objs, d, CFG, engine="native", levels=levels)
-    held = trials.grasp_trials(objs, h, CFG, engine="native", levels=levels)
-    assert dark.blocked.sum() >= 3 and not dark.success.any()
-    assert held.success.all() and not held.blocked.any()
+    hand = tectum.ReflexConfig().hand
+    for k, (p, _) in enumerate(POINTED):
+        palm = parts(float(d.width[k]), hand.finger_length, hand.finger_width)["palm"]
+        plate = shapely.Polygon(rect_polygon(float(d.theta[k]), (float(d.x[k]), float(d.y[k])), palm))
+        # before: 0.5-2.1% of the plate's area on the tip; now at most a sliver the picture cannot see
+        assert plate.intersection(shapely.Polygon(p)).area <= 1e-3 * plate.area, k
+    for cmd in (d, h):
+        res = trials.grasp_trials(objs, cmd, CFG, engine="native", levels=levels)
+        assert res.success.all() and not res.blocked.any()
