@@ -415,6 +415,19 @@ def _reflex_coverage(coverage, config):
                       lanes_per_sheet=LANES_PER_MAP)
 
 
+def _map_lanes(height, config):
+    return _stages(_map_coverage(height, config), config)[1]
+
+
+@jax.jit
+def _reflex_map(height_map, config):
+    """``reflex_height``'s program: each pass of lanes reads its own maps as coverage (``_map_coverage``),
+    so that the batch's ``K`` coverage maps are never held at once (at 65,536 maps on an H100 the
+    coverage of the whole batch, padded and laid out in lanes, asked for 31 GiB more than the card had,
+    where one map a lane is a fifteenth of it)."""
+    return over_lanes(_map_lanes, (height_map,), config, lanes_per_sheet=LANES_PER_MAP)
+
+
 _coverage_of_map = jax.jit(coverage_of_map)
 
 
@@ -466,7 +479,7 @@ def reflex_height(height_map, config: HeightConfig | ReflexConfig = HeightConfig
       ValueError, TypeError: at trace time, for a map of the wrong rank or dtype, or a wrong config.
     """
     config = _config(config)
-    return run_bucketed(lambda h: _reflex_coverage(_coverage_of_map(h, config), config), (_check(height_map),), 2)
+    return run_bucketed(lambda h: _reflex_map(h, config), (_check(height_map),), 2)
 
 
 def reflex_coverage(coverage, config: HeightConfig | ReflexConfig = HeightConfig()) -> HeightCommand:
