@@ -9,7 +9,9 @@ Stages, in order, the JSON rewritten (atomically) after each:
   ceilings   the dense float32 matmul rate and a large copy's bandwidth (bytes read + written).
   batches    50 x 50 retinas: median scenes/s at each batch size (compile time apart, from
              ``lower().compile()``; batches above one pass of the lane program run pass by pass,
-             ``tectum.reflex.lane_chunk``); the latency of one scene (median and 99th percentile).
+             ``tectum.reflex.lane_chunk``; below one batch of every family, a timed unit is as many
+             consecutive batches as hold every family once); the latency of one scene (median and
+             99th percentile over calls cycling through one scene of each family).
   roofline   FLOP and bytes per scene from XLA's cost analysis of an unchunked program, our own FLOP
              count from the jaxpr, split by stage (``bench.roofline``), and at the best batch the
              achieved fraction of the datasheet FP32 rate and memory bandwidth (``bench.roofline.PEAKS``)
@@ -87,20 +89,39 @@ def tiled(pool: np.ndarray, size: int, n: int, seed: int = 0) -> np.ndarray:
     return np.ascontiguousarray(grid.transpose(0, 1, 3, 2, 4).reshape(n, k * t, k * t)[:, :size, :size])
 
 
-def _device_batch(jax, pool_dev, bsz):
-    """``bsz`` retinas on the device, cycling through the pool (built there: no host transfer)."""
+def _device_batch(jax, pool_dev, bsz, start=0):
+    """``bsz`` retinas on the device from pool position ``start`` on, cycling through the pool (built
+    there: no host transfer)."""
     import jax.numpy as jnp
-    take = jax.jit(lambda p: jnp.take(p, jnp.arange(bsz) % p.shape[0], axis=0))
+    take = jax.jit(lambda p: jnp.take(p, (start + jnp.arange(bsz)) % p.shape[0], axis=0))
     return jax.block_until_ready(take(pool_dev))
 
 
-def _latency(jax, fn, x, calls):
-    for _ in range(min(10, calls)):
-        jax.block_until_ready(fn(x))
+def _device_batches(jax, pool_dev, bsz):
+    """Consecutive batches of ``bsz`` pool retinas that together hold every family once at least
+    (``scene_pool`` is round robin over ``FAMILIES``): one batch from ``bsz = len(FAMILIES)`` on, more
+    below it, so that batch 1 is timed on every family and not on the pool's first scene alone (a
+    bar, which the fit answers at its first candidate, where a ``too_wide`` scene tries them all)."""
+    return [_device_batch(jax, pool_dev, bsz, i * bsz) for i in range(-(-len(FAMILIES) // bsz))]
+
+
+def _cycle(fn, xs):
+    """A blocking call of ``fn`` on each of ``xs`` in turn: one timed unit of ``len(xs)`` batches."""
+    def call():
+        for x in xs:
+            out = fn(x)
+        return out
+    return lambda: __import__("jax").block_until_ready(call())
+
+
+def _latency(jax, fn, xs, calls):
+    """Wall times of ``calls`` one-scene calls of ``fn``, cycling through the scenes ``xs``."""
+    for i in range(min(10, calls)):
+        jax.block_until_ready(fn(xs[i % len(xs)]))
     lat = []
-    for _ in range(calls):
+    for i in range(calls):
         t0 = time.perf_counter()
-        jax.block_until_ready(fn(x))
+        jax.block_until_ready(fn(xs[i % len(xs)]))
         lat.append(time.perf_counter() - t0)
     return lat
 
@@ -209,31 +230,32 @@ def main(argv=None) -> dict:
         run = jax.jit(lambda x: tectum.reflex(x, cfg))
     programs = {}
     for bsz in batches:
-        x = _device_batch(jax, pool_dev, bsz)
+        xs = _device_batches(jax, pool_dev, bsz)
+        x = xs[0]
         t0 = time.perf_counter()
         if args.devices == "all":
             jax.block_until_ready(run(x))
-            call = lambda: jax.block_until_ready(run(x))
+            call = _cycle(run, xs)
         else:
             compiled = programs[bsz] = run.lower(x).compile()
-            call = lambda: jax.block_until_ready(compiled(x))
+            call = _cycle(compiled, xs)
         result["compile_s"][str(bsz)] = time.perf_counter() - t0
         call()
         t, reps = roofline.median_time(call, min_rep, min_s)
-        result["scenes_per_s"][str(bsz)] = bsz / t
+        result["scenes_per_s"][str(bsz)] = bsz * len(xs) / t
         result["repeats"][str(bsz)] = reps
         result["lane_chunk"][str(bsz)] = lane_chunk(bsz, pool.shape[1:], backend)
         if (not args.no_height and args.devices != "all" and (not args.tiny or bsz == batches[-1])
                 and "height_out_of_memory" not in result):
-            xh = _device_batch(jax, heights_pool, bsz)
+            xhs = _device_batches(jax, heights_pool, bsz)
             try:
                 t0 = time.perf_counter()
-                compiled_h = run_height.lower(xh).compile()
+                compiled_h = run_height.lower(xhs[0]).compile()
                 result["height_compile_s"][str(bsz)] = time.perf_counter() - t0
-                call_h = lambda: jax.block_until_ready(compiled_h(xh))
+                call_h = _cycle(compiled_h, xhs)
                 call_h()
                 td, th, n_pairs = _paired(call, call_h, min_rep, min_s)
-                result["height_scenes_per_s"][str(bsz)] = bsz / th
+                result["height_scenes_per_s"][str(bsz)] = bsz * len(xhs) / th
                 result["height_cost_ratio"][str(bsz)] = th / td
                 result["height_paired_calls"][str(bsz)] = n_pairs
             except jax.errors.JaxRuntimeError as err:  # the device's memory: record it, keep the run
@@ -241,17 +263,17 @@ def main(argv=None) -> dict:
                     raise
                 result["height_out_of_memory"] = {"batch": bsz, "error": str(err).splitlines()[0][:300]}
                 print(f"height reflex out of memory at batch {bsz}: larger batches skipped for it")
-            del xh
-        del x
+            del xhs
+        del x, xs
         save()
         prog.update(1, f"batch {bsz}: {bsz / t:,.0f}/s")
     best_b = max(result["scenes_per_s"], key=result["scenes_per_s"].get)
     best = result["scenes_per_s"][best_b]
     result.update(best_batch=int(best_b), best_scenes_per_s=best, scenes_per_matmul_gflop=best / result["matmul_gflops"])
 
-    one = pool_dev[:1]
-    single = programs.get(1) or jax.jit(lambda x: tectum.reflex(x, cfg)).lower(one).compile()
-    lat = _latency(jax, single, one, n_lat)
+    ones = [pool_dev[i:i + 1] for i in range(min(len(FAMILIES), len(pool)))]  # one scene a family, in turn
+    single = programs.get(1) or jax.jit(lambda x: tectum.reflex(x, cfg)).lower(ones[0]).compile()
+    lat = _latency(jax, single, ones, n_lat)
     result.update(latency_ms_p50=float(np.percentile(lat, 50) * 1e3), latency_ms_p99=float(np.percentile(lat, 99) * 1e3),
                   latency_calls=n_lat)
     save()
@@ -347,7 +369,7 @@ def _time_program(jax, f, x, one, min_rep, min_s, n_lat, roofline):
     call()
     t, reps = roofline.median_time(call, min_rep, min_s)
     single = f.lower(one).compile()
-    lat = _latency(jax, single, one, n_lat)
+    lat = _latency(jax, single, [one], n_lat)
     return {"scenes_per_s": b / t, "repeats": reps, "compile_s": compile_s, "cost_batch": b,
             "xla_per_scene": _per_scene(roofline.xla_cost(compiled), b),
             "latency_ms_p50": float(np.percentile(lat, 50) * 1e3), "latency_ms_p99": float(np.percentile(lat, 99) * 1e3)}
