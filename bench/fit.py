@@ -9,7 +9,9 @@ drawn families, and soundness on real objects of a training split. Issue 8's bou
 cost      per-scene time of ``tectum.reflex`` on 50 x 50 family scenes (``bench.reflex.scene_pool``) at
           each batch, both configs compiled first, then ``--repeats`` rounds of paired, interleaved calls
           (the order alternates each round); medians, and the median of the rounds' ratios. Issue 8: at
-          the best batch the fit no more than 1.5x slower per scene.
+          the best batch the fit no more than 1.5x slower per scene. Then ``by_family``: the same at
+          the smallest batch on each family alone (where the cost lies: a scene no pose can grasp
+          tries every candidate before it is declined).
 families  soundness of both configs on every graspable drawn family (``tectum.sim.scenes.GRASPABLE``):
           ``true`` by CONVENTIONS.md's reading on the scene's polygons (``sim.objects.sound_on_shape``,
           exact areas), ``retina`` by ``tectum.hand.sound`` on the retina's squares (the footprint veto's
@@ -76,7 +78,40 @@ def cost(batches, repeats, seed=0, write=None):
             write({"batches": out})
     best = {k: min(batches, key=lambda b: out[str(b)]["per_scene_s"][k]) for k in CONFIGS}
     at_best = out[str(best["off"])]["per_scene_s"]["off"], out[str(best["fit"])]["per_scene_s"]["fit"]
-    return {"batches": out, "best_batch": best, "best_ratio": at_best[1] / at_best[0], "bound": 1.5}
+    result = {"batches": out, "best_batch": best, "best_ratio": at_best[1] / at_best[0], "bound": 1.5}
+    b = min(batches)
+    result["by_family"] = {"batch": b, "families": _by_family(b, repeats, seed, cfgs)}
+    if write:
+        write(result)
+    return result
+
+
+def _by_family(b, repeats, seed, cfgs):
+    """Per-scene seconds of both configs on ``b`` scenes of each family alone (paired interleaved
+    rounds, medians): where the fit's cost lies."""
+    import jax
+
+    import tectum
+    from bench.reflex import FAMILIES
+    from tectum.sim import scenes
+
+    out = {}
+    for fam in FAMILIES:
+        x = jax.device_put(np.stack([s.retina for s in scenes.generate(fam, b, seed)]).astype(np.float32))
+        run = {k: (lambda c: lambda: jax.block_until_ready(tectum.reflex(x, c)))(c) for k, c in cfgs.items()}
+        for f in run.values():
+            f()
+        t = {k: [] for k in cfgs}
+        for r in range(repeats):
+            for k in (CONFIGS if r % 2 == 0 else CONFIGS[::-1]):
+                t0 = time.perf_counter()
+                run[k]()
+                t[k].append((time.perf_counter() - t0) / b)
+        per = {k: float(np.median(v)) for k, v in t.items()}
+        out[fam] = {"per_scene_s": per, "ratio_of_medians": per["fit"] / per["off"]}
+        print(f"  {fam:12s} off {1e3 * per['off']:.3f} ms/scene, fit {1e3 * per['fit']:.3f}, "
+              f"ratio {per['fit'] / per['off']:.2f}", flush=True)
+    return out
 
 
 def _judge_true(geoms, cmd, shape):
