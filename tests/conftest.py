@@ -10,6 +10,7 @@ import os
 
 import jax
 import numpy as np
+import pytest
 
 from tectum.hand import rect_polygon
 
@@ -57,3 +58,69 @@ def sound_on_polygons(scene_list, cmd) -> np.ndarray:
     from tectum.sim.objects import sound_on_scenes
 
     return sound_on_scenes(scene_list, jax.tree_util.tree_map(lambda v: np.asarray(v).reshape(-1), cmd))
+
+
+def reflex_in_passes(retina, config=None, seen=None):
+    """``tectum.reflex`` on a batch ``[n, H, W]``, ``tectum.reflex.BUCKET`` (32) retinas a call (the last
+    call padded by the reflex's own bucketing): every batch of more than 16 retinas runs the one compiled
+    batch-32 program that the suite compiles anyway, where one call would compile a program for its
+    bucket (64, 96, 128, 224: 25-60 s each on 2 cores). On the CPU the reflex runs 32 retinas a pass
+    whatever the batch (``tectum.reflex.LANE_CHUNK``), so the commands are those of one call."""
+    import tectum
+    from tectum.reflex import BUCKET
+
+    config = tectum.ReflexConfig() if config is None else config
+    n = len(retina)
+    parts = [tectum.reflex(retina[i:i + BUCKET], config, None if seen is None else seen[i:i + BUCKET])
+             for i in range(0, n, BUCKET)]
+    return tectum.GraspCommand(*(np.concatenate([np.asarray(v) for v in f]) for f in zip(*parts)))
+
+
+def sheets_one_by_one(retina, config=None, seen=None):
+    """``tectum.sheets`` of each retina of ``[n, H, W]`` alone, stacked: the one-retina sheets program,
+    which the suite compiles anyway, where a batch would compile its bucket's (~50 s cold on 2 cores).
+    The sheets are vmapped per retina (``tectum.reflex._lift``), so a batch of one computes the same."""
+    import tectum
+
+    config = tectum.ReflexConfig() if config is None else config
+    each = [tectum.sheets(r, config, None if seen is None else seen[k]) for k, r in enumerate(retina)]
+    return jax.tree_util.tree_map(lambda *v: np.stack([np.asarray(x) for x in v]), *each)
+
+
+# --- scheduling over xdist workers: ``-n N`` runs as ``--dist loadgroup --no-loadscope-reorder`` -----------
+# Every test file is one work unit, so a module's fixtures are computed once, on one worker, and its tests
+# find the programs its earlier tests compiled. Files that compile the same programs share a unit, so that
+# the later ones read them from the persistent cache instead of compiling them at the same time on the other
+# worker: test_adapt and the notebooks (05 runs test_adapt's batch-32 programs, adapted and raw), test_reflex
+# and test_edges (one vmapped temperature sweep). Units go
+# out heaviest first (measured cold on 2 cores, 2026-12-24), so that no long unit starts last.
+UNITS = {"test_notebooks.py": "adapt+notebooks", "test_adapt.py": "adapt+notebooks",
+         "test_reflex.py": "reflex+edges", "test_edges.py": "reflex+edges"}
+HEAVY_FIRST = ["adapt+notebooks", "reflex+edges", "test_bench.py", "test_height.py", "test_cli.py", "test_fast.py",
+               "test_distributed.py", "test_height_trials.py", "test_serial.py", "test_sharding.py",
+               "test_objects.py", "test_trials.py", "test_trial_api.py", "test_bench_reflex.py", "test_fit.py",
+               "test_seen.py", "test_camera.py", "test_house.py", "test_roofline.py", "test_scenes.py"]
+
+
+def pytest_configure(config):
+    """``-n N`` with xdist's default scheduling (``load``) becomes ``loadgroup`` in the order below; an
+    explicit ``--dist`` other than ``load`` is kept. Set here, not in pyproject's addopts, so that pytest
+    without xdist (``-p no:xdist``, the GPU run's environment) still runs the suite."""
+    opt = config.option
+    if hasattr(config, "workerinput"):  # a worker: send the units with its collection
+        opt.loadgroup = True
+    elif getattr(opt, "dist", "no") == "load" and getattr(opt, "numprocesses", None):
+        opt.dist, opt.loadscopereorder = "loadgroup", False
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_collection_modifyitems(config, items):
+    def unit(item):
+        name = os.path.basename(str(item.fspath))
+        return UNITS.get(name, name)
+
+    rank = {u: k for k, u in enumerate(HEAVY_FIRST)}
+    if config.pluginmanager.hasplugin("xdist"):
+        for item in items:
+            item.add_marker(pytest.mark.xdist_group(unit(item)))
+    items.sort(key=lambda item: rank.get(unit(item), len(rank)))  # stable: file order within a unit

@@ -230,10 +230,10 @@ def test_grasp_command_line_reads_through_the_same_stage(tmp_path, capsys):
     ImageDraw.Draw(im).polygon([(80, 120), (300, 100), (303, 130), (83, 150)], fill=(40, 40, 40))
     pic = tmp_path / "bar.png"
     im.filter(ImageFilter.GaussianBlur(2.0)).save(pic)
-    assert cli.main(["grasp", str(pic), "--size", "40", "--out", str(tmp_path)]) == 0
+    assert cli.main(["grasp", str(pic), "--out", str(tmp_path)]) == 0  # the default size, 50: the suite's program
     capsys.readouterr()
     rec = json.loads((tmp_path / "bar_command.json").read_text())
-    img = load_retina(pic, 40)
+    img = load_retina(pic, 50)
     cmd = tectum.reflex(img.retina, CONFIG, seen=img.seen)
     assert rec["valid"] and bool(cmd.valid)
     for k in ("x", "y", "theta", "width"):

@@ -1,8 +1,8 @@
 """Benchmark programs: the baselines' commands, the exhaustive search's oracle cases, the programs'
 ``--tiny`` runs and their JSON, and the MJX batch sharded over two CPU devices. Never a timing.
 
-MJX batch shapes: 8 (shared with tests/test_trials.py, so the persistent cache serves it) and 4 per
-device in the sharded run.
+MJX batch shapes: 8 (shared with tests/test_trials.py, so the persistent cache serves it; run in the suite's
+process, where that cache entry's device assignment holds) and 4 per device in the sharded run.
 """
 import json
 import math
@@ -33,7 +33,9 @@ LIFT_TOL = 0.5
 
 @pytest.fixture(scope="module")
 def retinas():
-    sc = scenes.generate("two", 2, seed=5) + scenes.generate("L", 1, seed=5)
+    # four retinas: bench.success --tiny's chunk, so that its subprocess (test_success_program_tiny, later in
+    # this file, on the same worker) reads the baselines' batch-4 programs from the persistent cache
+    sc = scenes.generate("two", 1, seed=5) + scenes.generate("L", 1, seed=5)
     return np.stack([_bar(), np.zeros((50, 50))] + [s.retina for s in sc]).astype(np.float32)
 
 
@@ -93,8 +95,8 @@ def test_centre_of_gravity_is_sheets_average(retinas):
     theta = math.atan2(np.sum(c * np.sin(th)[:, None, None]) / tot, np.sum(c * np.cos(th)[:, None, None]) / tot)
     x = np.sum(c * gx) / tot - 2.5 * math.cos(theta)
     y = np.sum(c * gy) / tot - 2.5 * math.sin(theta)
-    cmd = baselines.centre_of_gravity(jnp.asarray(retinas[2:3]), config=CFG)
-    np.testing.assert_allclose([cmd.x[0], cmd.y[0], cmd.theta[0]], [x, y, theta], atol=1e-3)
+    cmd = baselines.centre_of_gravity(jnp.asarray(retinas), config=CFG)  # the batch program of the test above
+    np.testing.assert_allclose([cmd.x[2], cmd.y[2], cmd.theta[2]], [x, y, theta], atol=1e-3)
 
 
 def test_principal_axis_on_bar_points_along_it():
@@ -157,23 +159,23 @@ cfg = TrialConfig()
 assert len(jax.devices()) == 2, jax.devices()
 objs = [s.polygons for s in _trials.generate("bar", 4, seed=3) + _trials.generate("two", 4, seed=3)]
 cmd = tectum.GraspCommand(**{k: np.asarray(v) for k, v in json.loads(sys.argv[1]).items()})
-one = _trials.run(objs, cmd, cfg, devices=jax.devices()[:1])
 two = _trials.run(objs, cmd, cfg)
-print(json.dumps({"one": one.success.tolist(), "two": two.success.tolist(),
-                  "lift": float(np.nanmax(np.abs(one.lift - two.lift))), "n": len(objs)}))
+print(json.dumps({"success": two.success.tolist(), "lift": two.lift.tolist(), "n": len(objs)}))
 """
 
 
 @pytest.mark.slow
 def test_mjx_batch_sharded_over_two_devices_matches_unsharded():
-    # the reflex's commands come from this process (a program the suite compiles anyway), the
-    # trials run in a process with two host devices
+    # the reflex's commands and the unsharded trials come from this process (programs the suite compiles
+    # anyway), the sharded trials from a process with two host devices
     from bench import _trials
+    from tectum.sim.trials import TrialConfig
     sc = _trials.generate("bar", 4, seed=3) + _trials.generate("two", 4, seed=3)
-    cmd = tectum.reflex(np.stack([s.retina for s in sc]).astype(np.float32))
+    cmd = jax.tree_util.tree_map(np.asarray, tectum.reflex(np.stack([s.retina for s in sc]).astype(np.float32)))
+    one = _trials.run([s.polygons for s in sc], cmd, TrialConfig(), devices=jax.devices()[:1])
     cmd = json.dumps({k: np.asarray(v).tolist() for k, v in cmd._asdict().items()})
     p = _run(["-c", _SHARDED, cmd], env={"XLA_FLAGS": "--xla_force_host_platform_device_count=2"})
     r = json.loads(p.stdout.strip().splitlines()[-1])
     assert r["n"] == 8
-    assert r["one"] == r["two"]
-    assert r["lift"] <= LIFT_TOL
+    assert r["success"] == one.success.tolist()
+    assert np.nanmax(np.abs(np.asarray(r["lift"], float) - one.lift)) <= LIFT_TOL

@@ -68,7 +68,9 @@ def test_demo_writes_its_figures(tmp_path, capsys):
     assert "fig4" in out and "eleven" in out
 
 
-@pytest.mark.parametrize("fmt, size", [("png", 64), ("jpg", 64), ("png", 37)])
+# 50 (the default size) wherever the size is not the point: the reflex's programs for one and two 50 x 50
+# retinas are the suite's own; 37 stands for any other size
+@pytest.mark.parametrize("fmt, size", [("png", 50), ("jpg", 50), ("png", 37)])
 def test_grasp_on_a_photo_like_picture(tmp_path, capsys, fmt, size):
     pic = _photo(tmp_path / f"table.{fmt}", [BAR, DISC], quality=80 if fmt == "jpg" else None)
     code, out, err = _run(["grasp", str(pic), "--size", str(size), "--out", str(tmp_path)], capsys)
@@ -90,13 +92,13 @@ def test_grasp_invert(tmp_path, capsys):
     pic = _photo(tmp_path / "dark.png", [BAR])
     inverted = Image.fromarray(255 - np.asarray(Image.open(pic)))
     inverted.save(tmp_path / "light.png")
-    code, _, err = _run(["grasp", str(tmp_path / "light.png"), "--size", "64", "--invert", "--out",
+    code, _, err = _run(["grasp", str(tmp_path / "light.png"), "--size", "50", "--invert", "--out",
                          str(tmp_path)], capsys)
     assert code == 0, err
-    plain = load_retina(pic, 64)
-    light = load_retina(tmp_path / "light.png", 64, polarity="light")
+    plain = load_retina(pic, 50)
+    light = load_retina(tmp_path / "light.png", 50, polarity="light")
     assert plain.levels.polarity == "dark"
-    assert load_retina(tmp_path / "light.png", 64).levels.polarity == "light"  # auto: from the border
+    assert load_retina(tmp_path / "light.png", 50).levels.polarity == "light"  # auto: from the border
     assert np.allclose(light.retina, plain.retina, atol=0.02)
 
 
@@ -108,7 +110,7 @@ def test_grasp_bad_input(tmp_path, capsys):
                               (tmp_path / "missing.png", 2, "no such file"),
                               (tmp_path / "blank.png", 2, "empty image"),
                               (disc, 1, "nothing graspable")]:
-        got, _, err = _run(["grasp", str(path), "--size", "64", "--out", str(tmp_path)], capsys)
+        got, _, err = _run(["grasp", str(path), "--size", "50", "--out", str(tmp_path)], capsys)
         assert got == code, err
         _one_line_error(err)
         assert words in err
@@ -212,7 +214,7 @@ def test_grasp_several_pictures_and_a_folder(tmp_path, capsys):
     _photo(pics / "one.png", [BAR])
     _photo(pics / "two.png", [BAR], seed=3)
     (pics / "notes.txt").write_text("not a picture")
-    code, out, err = _run(["grasp", str(pics), "--size", "64", "--out", str(tmp_path / "o")], capsys)
+    code, out, err = _run(["grasp", str(pics), "--size", "50", "--out", str(tmp_path / "o")], capsys)
     assert code == 0, err
     assert {p.name for p in (tmp_path / "o").glob("*.json")} == {"one_command.json", "two_command.json"}
     for name in ("one", "two"):
@@ -220,7 +222,7 @@ def test_grasp_several_pictures_and_a_folder(tmp_path, capsys):
         assert rec["valid"] and rec["polarity"] == "dark" and "border" in rec["polarity_reason"]
     # one bad picture among good ones: reported on its own line, the others still done
     (pics / "junk.png").write_bytes(b"junk")
-    code, out, err = _run(["grasp", str(pics / "junk.png"), str(pics / "one.png"), "--size", "64",
+    code, out, err = _run(["grasp", str(pics / "junk.png"), str(pics / "one.png"), "--size", "50",
                            "--out", str(tmp_path / "o2")], capsys)
     assert code == 2 and "junk.png" in err and "cannot read" in err
     assert (tmp_path / "o2" / "one_command.json").exists()
@@ -229,7 +231,7 @@ def test_grasp_several_pictures_and_a_folder(tmp_path, capsys):
 def test_no_hint_to_invert_when_the_polarity_was_given(tmp_path, capsys):
     disc = _photo(tmp_path / "disc.png", [("ellipse", [100, 50, 400, 350])])
     for flags in (["--invert"], ["--polarity", "dark"]):
-        code, _, err = _run(["grasp", str(disc), "--size", "64", "--out", str(tmp_path), *flags], capsys)
+        code, _, err = _run(["grasp", str(disc), "--size", "50", "--out", str(tmp_path), *flags], capsys)
         assert code in (1, 2) and "try --" not in err
 
 

@@ -16,7 +16,7 @@ from tectum.concurrence import concurrence, finger_room
 from tectum.detectors import dense_tongue_and_bound, kernels, tongue_and_bound
 from tectum.select import select
 
-from conftest import ANG_TOL as ANGLE_TOL, MAP_ATOL, MAP_RTOL, POS_TOL
+from conftest import ANG_TOL as ANGLE_TOL, MAP_ATOL, MAP_RTOL, POS_TOL, sheets_one_by_one
 
 CFG = ReflexConfig()
 
@@ -112,7 +112,7 @@ def _paper_and_random(n=6):
 def test_reflex_lanes_equal_per_sheet_sheets():
     r = _paper_and_random()
     fast = tectum.reflex(r, CFG)
-    ref = tectum.sheets(r, CFG).command
+    ref = sheets_one_by_one(r, CFG).command  # the suite's one-retina sheets program
     assert np.array_equal(np.asarray(fast.valid), np.asarray(ref.valid))
     for f in ("x", "y", "width"):
         np.testing.assert_allclose(getattr(fast, f), getattr(ref, f), atol=POS_TOL)

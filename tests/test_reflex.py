@@ -179,11 +179,12 @@ def test_buckets_are_powers_of_two_then_multiples_of_a_pass():
 
 
 def test_traced_parameters_sweep_is_a_vmap():
+    # the temperature, as in tests/test_edges.py's sweep: one vmapped program for both (~40 s cold)
     r = jnp.asarray(paper.retina("fig6"))
-    gains = jnp.array([1.5, 2.0, 3.0])
-    swept = jax.vmap(lambda g: tectum.reflex(r, CFG.replace(inhibition=g)))(gains)
-    for i, g in enumerate([1.5, 2.0, 3.0]):
-        one = tectum.reflex(r, CFG.replace(inhibition=g))
+    temps = [0.003, 0.01, 0.03]
+    swept = jax.vmap(lambda t: tectum.reflex(r, CFG.replace(temperature=t)))(jnp.array(temps))
+    for i, t in enumerate(temps):
+        one = tectum.reflex(r, CFG.replace(temperature=t))
         assert float(swept.x[i]) == pytest.approx(float(one.x), abs=POS_TOL)
 
 

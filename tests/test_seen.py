@@ -14,6 +14,8 @@ from tectum.hand import UNSEEN_TOL, parts, rect_polygon
 from tectum.raster import polygon_area
 from tectum.sim import scenes
 
+from conftest import reflex_in_passes, sheets_one_by_one
+
 CONFIG = tectum.ReflexConfig()
 FAMILIES = (*scenes.GRASPABLE, "two", "three", "too_wide")
 QUAD_TOL = 0.1  # squares: the footprint's midpoint quadrature against the exact polygons
@@ -49,7 +51,7 @@ def masked():
     sc = [s for i, f in enumerate(FAMILIES) for s in scenes.generate(f, 5, seed=70 + i)]
     retinas = np.stack([s.retina for s in sc]).astype(np.float32)
     seen = _half_plane_masks(len(sc), retinas.shape[1:], seed=5)
-    return retinas, seen, tectum.reflex(retinas, CONFIG, seen=seen)
+    return retinas, seen, reflex_in_passes(retinas, CONFIG, seen=seen)  # 60 retinas, 32 a call
 
 
 def test_valid_commands_keep_the_hand_on_seen_squares(masked):
@@ -72,7 +74,7 @@ def test_the_retina_edge_is_unseen():
 
 def test_sheets_and_serial_follow_the_mask(masked):
     retinas, seen, cmd = masked
-    sh = tectum.sheets(retinas[:12], CONFIG, seen=seen[:12]).command
+    sh = sheets_one_by_one(retinas[:12], CONFIG, seen=seen[:12]).command  # the one-retina sheets program
     assert np.array_equal(np.asarray(sh.valid), np.asarray(cmd.valid)[:12])
     from test_serial import agree
 

@@ -16,6 +16,8 @@ import tectum
 from tectum.sim import scenes
 from tectum import paper, serial
 
+from conftest import reflex_in_passes
+
 CONFIG = tectum.ReflexConfig()
 FAMILIES = (*scenes.GRASPABLE, "two", "three", "too_wide")
 N_PER_FAMILY = 17  # 12 families: 204 random scenes for the agreement rate
@@ -52,10 +54,11 @@ def test_paper_scene_serial_equals_parallel(name):
 
 
 def test_random_scenes_serial_equals_parallel():
-    """One batched parallel call over every random scene (one test, so one worker pays for it): the
-    first ``N_STRICT`` of each family agree one by one, and all of them at least ``MIN_AGREEMENT``."""
+    """Every random scene through the parallel reflex, 32 a call (``conftest.reflex_in_passes``: the
+    suite's batch-32 program): the first ``N_STRICT`` of each family agree one by one, and all of them
+    at least ``MIN_AGREEMENT``."""
     named = _random_scenes()
-    par = tectum.reflex(np.stack(list(named.values())), CONFIG)
+    par = reflex_in_passes(np.stack(list(named.values())), CONFIG)
     par = [tectum.GraspCommand(*(np.asarray(v)[n] for v in par)) for n in range(len(named))]
     ok = {name: agree(p, serial.reflex(r, CONFIG)) for p, (name, r) in zip(par, named.items())}
     strict = [f"{f}/{n}" for f in FAMILIES for n in range(N_STRICT)]
