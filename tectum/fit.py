@@ -144,10 +144,13 @@ CLEAN_RATIO = 0.9
 FULL, CLEAN = 1, 2
 # After the first candidates most lanes have their pose: a candidate that at most 1 / COMPACT of the
 # lanes still need is fitted on those lanes alone (``choose``), so a lane searching on does not make
-# the whole pass pay for its search. On a batch of every family (``too_wide``'s lanes search every
-# candidate) 1 / 4 took half the time of 1 / 32 per scene (94 -> 50 ms at batch 32 on a loaded CPU,
-# the same commands on 96 scenes); at batch 32 and under 4 lanes no pass is gathered.
-COMPACT = 4
+# the whole pass pay for its search. By backend, as ``tectum.reflex.LANE_CHUNK``: on the CPU a pass
+# is 32 lanes, and 1 / 8 (4 lanes) took 0.63x the time of 1 / 4 per scene on every family's mix at
+# batches 32 and 256 (1 / 16: 0.94x at 32, 3.6x at 256, where passes with three searching lanes
+# fitted all 32), the same commands (docs/measurements.md); elsewhere passes hold thousands of lanes
+# and 1 / 4 stays (not measured on a card: the first candidates may need more than an eighth).
+COMPACT = {"cpu": 8}
+COMPACT_OTHER = 4
 MARGIN = 0.25  # strip inside each finger's face and the palm whose darkness costs MARGIN_COST
 MARGIN_COST = 4.0
 BRUSH_COST = 20.0  # per square of darkness under a finger or the palm (a sound pose allows a little)
@@ -501,7 +504,7 @@ def choose(averaged, best, others, retina, config, seen=None, test=None, noise=N
     candidate); each is fitted only where some lane still lacks a clean full-hand pose (a ``lax.cond``
     on the whole pass of lanes: on the drawn families the averaged command almost always gives one,
     and the pass skips the rest; under ``vmap`` both branches run, with the same result), on the few
-    lanes alone where at most ``1 / COMPACT`` of them need it; the regional commands are computed
+    lanes alone where at most ``1 / COMPACT`` (by backend) of them need it; the regional commands are computed
     likewise only where a lane still needs them.
 
     With ``config.fit`` off, or with a ``test`` of its own (the height reflex's), the bare command meets
@@ -538,7 +541,7 @@ def choose(averaged, best, others, retina, config, seen=None, test=None, noise=N
     grade0 = jnp.full_like(averaged.x, -1, jnp.int32)
     score0 = jnp.full_like(averaged.x, -jnp.inf)
 
-    few = 0 if retina.ndim == 2 else retina.shape[-1] // COMPACT
+    few = 0 if retina.ndim == 2 else retina.shape[-1] // COMPACT.get(jax.default_backend(), COMPACT_OTHER)
 
     def fit_needed(c, need):
         """The fit of ``c`` on the lanes that ``need`` it: where at most ``few`` lanes do, on those
