@@ -94,8 +94,14 @@ def test_height_reflex_gives_the_darkness_command_on_standing_prisms():
         assert np.all(z[raised] + CFG.finger_depth <= tallest[raised] + 1e-3)
         assert raised.mean() >= 0.5  # 4-10 cm prisms: most are held above the lowest slice
         if fit:  # the map's reading, through the same program
-            hm = tectum.reflex_height(np.stack([heights.height_map(b) for b, _ in pairs]), cfg)
+            maps = np.stack([heights.height_map(b) for b, _ in pairs])
+            hm = tectum.reflex_height(maps, cfg)
             assert _heights.same_command(d, hm).mean() >= 0.95
+            # reflex_height reads each pass's maps as coverage inside its lane program: exactly the
+            # commands of the batch's coverage read first (66 maps: three passes of 32 on the CPU)
+            hc = height.reflex_coverage(height.coverage_of_map(maps), cfg)
+            for k in hm._fields:
+                np.testing.assert_array_equal(np.asarray(getattr(hm, k)), np.asarray(getattr(hc, k)), err_msg=k)
 
 
 def test_coverage_of_bodies_and_of_their_height_map():
