@@ -44,28 +44,37 @@ def _configs():
     return {"off": tectum.ReflexConfig(fit=False), "fit": tectum.ReflexConfig(fit=True)}
 
 
+def _paired_rounds(x, repeats, cfgs):
+    """Per-scene seconds of ``tectum.reflex`` on ``x [b, H, W]`` under each config: both compiled and
+    warmed first, then ``repeats`` rounds of paired calls whose order alternates each round."""
+    import jax
+
+    import tectum
+
+    run = {k: (lambda c: lambda: jax.block_until_ready(tectum.reflex(x, c)))(c) for k, c in cfgs.items()}
+    for f in run.values():  # compile and warm
+        f()
+        f()
+    t = {k: [] for k in cfgs}
+    for r in range(repeats):
+        for k in (CONFIGS if r % 2 == 0 else CONFIGS[::-1]):
+            t0 = time.perf_counter()
+            run[k]()
+            t[k].append((time.perf_counter() - t0) / x.shape[0])
+    return t
+
+
 def cost(batches, repeats, seed=0, write=None):
     """Per-scene seconds of both configs at each batch: paired interleaved rounds, medians."""
     import jax
 
-    import tectum
     from bench.reflex import scene_pool
 
     cfgs = _configs()
     out = {}
     for b in batches:
         pool, source = scene_pool(b, "sim", seed)
-        x = jax.device_put(pool)
-        run = {k: (lambda c: lambda: jax.block_until_ready(tectum.reflex(x, c)))(c) for k, c in cfgs.items()}
-        for f in run.values():  # compile and warm
-            f()
-            f()
-        t = {k: [] for k in cfgs}
-        for r in range(repeats):
-            for k in (CONFIGS if r % 2 == 0 else CONFIGS[::-1]):
-                t0 = time.perf_counter()
-                run[k]()
-                t[k].append((time.perf_counter() - t0) / b)
+        t = _paired_rounds(jax.device_put(pool), repeats, cfgs)
         ratios = [f / o for f, o in zip(t["fit"], t["off"])]
         out[str(b)] = {"per_scene_s": {k: float(np.median(v)) for k, v in t.items()},
                        "ratio_of_medians": float(np.median(t["fit"]) / np.median(t["off"])),
@@ -91,22 +100,13 @@ def _by_family(b, repeats, seed, cfgs):
     rounds, medians): where the fit's cost lies."""
     import jax
 
-    import tectum
     from bench.reflex import FAMILIES
     from tectum.sim import scenes
 
     out = {}
     for fam in FAMILIES:
         x = jax.device_put(np.stack([s.retina for s in scenes.generate(fam, b, seed)]).astype(np.float32))
-        run = {k: (lambda c: lambda: jax.block_until_ready(tectum.reflex(x, c)))(c) for k, c in cfgs.items()}
-        for f in run.values():
-            f()
-        t = {k: [] for k in cfgs}
-        for r in range(repeats):
-            for k in (CONFIGS if r % 2 == 0 else CONFIGS[::-1]):
-                t0 = time.perf_counter()
-                run[k]()
-                t[k].append((time.perf_counter() - t0) / b)
+        t = _paired_rounds(x, repeats, cfgs)
         per = {k: float(np.median(v)) for k, v in t.items()}
         out[fam] = {"per_scene_s": per, "ratio_of_medians": per["fit"] / per["off"]}
         print(f"  {fam:12s} off {1e3 * per['off']:.3f} ms/scene, fit {1e3 * per['fit']:.3f}, "

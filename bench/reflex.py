@@ -89,12 +89,17 @@ def tiled(pool: np.ndarray, size: int, n: int, seed: int = 0) -> np.ndarray:
     return np.ascontiguousarray(grid.transpose(0, 1, 3, 2, 4).reshape(n, k * t, k * t)[:, :size, :size])
 
 
-def _device_batch(jax, pool_dev, bsz, start=0):
-    """``bsz`` retinas on the device from pool position ``start`` on, cycling through the pool (built
-    there: no host transfer)."""
+def _taken(jax, pool_dev, bsz, starts):
+    """Batches of ``bsz`` retinas on the device from each pool position of ``starts`` on, cycling
+    through the pool (built there by one jitted take: no host transfer)."""
     import jax.numpy as jnp
-    take = jax.jit(lambda p: jnp.take(p, (start + jnp.arange(bsz)) % p.shape[0], axis=0))
-    return jax.block_until_ready(take(pool_dev))
+    take = jax.jit(lambda p, s: jnp.take(p, (s + jnp.arange(bsz)) % p.shape[0], axis=0))
+    return [jax.block_until_ready(take(pool_dev, s)) for s in starts]
+
+
+def _device_batch(jax, pool_dev, bsz):
+    """``bsz`` retinas on the device, cycling through the pool."""
+    return _taken(jax, pool_dev, bsz, (0,))[0]
 
 
 def _device_batches(jax, pool_dev, bsz):
@@ -102,16 +107,16 @@ def _device_batches(jax, pool_dev, bsz):
     (``scene_pool`` is round robin over ``FAMILIES``): one batch from ``bsz = len(FAMILIES)`` on, more
     below it, so that batch 1 is timed on every family and not on the pool's first scene alone (a
     bar, which the fit answers at its first candidate, where a ``too_wide`` scene tries them all)."""
-    return [_device_batch(jax, pool_dev, bsz, i * bsz) for i in range(-(-len(FAMILIES) // bsz))]
+    return _taken(jax, pool_dev, bsz, [i * bsz for i in range(-(-len(FAMILIES) // bsz))])
 
 
-def _cycle(fn, xs):
+def _cycle(jax, fn, xs):
     """A blocking call of ``fn`` on each of ``xs`` in turn: one timed unit of ``len(xs)`` batches."""
     def call():
         for x in xs:
             out = fn(x)
-        return out
-    return lambda: __import__("jax").block_until_ready(call())
+        return jax.block_until_ready(out)
+    return call
 
 
 def _latency(jax, fn, xs, calls):
@@ -235,10 +240,10 @@ def main(argv=None) -> dict:
         t0 = time.perf_counter()
         if args.devices == "all":
             jax.block_until_ready(run(x))
-            call = _cycle(run, xs)
+            call = _cycle(jax, run, xs)
         else:
             compiled = programs[bsz] = run.lower(x).compile()
-            call = _cycle(compiled, xs)
+            call = _cycle(jax, compiled, xs)
         result["compile_s"][str(bsz)] = time.perf_counter() - t0
         call()
         t, reps = roofline.median_time(call, min_rep, min_s)
@@ -252,7 +257,7 @@ def main(argv=None) -> dict:
                 t0 = time.perf_counter()
                 compiled_h = run_height.lower(xhs[0]).compile()
                 result["height_compile_s"][str(bsz)] = time.perf_counter() - t0
-                call_h = _cycle(compiled_h, xhs)
+                call_h = _cycle(jax, compiled_h, xhs)
                 call_h()
                 td, th, n_pairs = _paired(call, call_h, min_rep, min_s)
                 result["height_scenes_per_s"][str(bsz)] = bsz * len(xhs) / th
@@ -266,7 +271,7 @@ def main(argv=None) -> dict:
             del xhs
         del x, xs
         save()
-        prog.update(1, f"batch {bsz}: {bsz / t:,.0f}/s")
+        prog.update(1, f"batch {bsz}: {result['scenes_per_s'][str(bsz)]:,.0f}/s")
     best_b = max(result["scenes_per_s"], key=result["scenes_per_s"].get)
     best = result["scenes_per_s"][best_b]
     result.update(best_batch=int(best_b), best_scenes_per_s=best, scenes_per_matmul_gflop=best / result["matmul_gflops"])

@@ -110,6 +110,19 @@ def test_footprint_veto_serial_equals_parallel():
     assert np.mean(ok) >= 11 / 12, ok
 
 
+def _frame_oracle(per_pose):
+    """The frame's sample coordinates ``(S, T)`` ``[Ns, Nt]`` for ``HAND`` and, given them,
+    ``per_pose(S, T, w, d_s, d_t)`` evaluated at every pose of ``fit.pose_grid`` (``[n_w, n_s, n_t]``):
+    the tests' sample-by-sample oracle of ``fit.poses``' summed-area readings."""
+    from tectum.hand import HAND
+
+    s, t, _, _ = fit.frame(float(HAND.max_opening), float(HAND.finger_length), float(HAND.finger_width))
+    S, T = np.meshgrid(s, t, indexing="ij")
+    ds, dt, ws = fit.pose_grid(HAND.max_opening)
+    return S, T, lambda *args: np.array([[[per_pose(S, T, w, d_s, d_t, *args) for d_t in dt] for d_s in ds]
+                                          for w in ws])
+
+
 def test_object_under_both_fingers_costs_what_the_frame_image_says(monkeypatch):
     """``fit.poses`` charges ``STRADDLE_COST`` a square of the lesser of the two fingers' darkness,
     summed here sample by sample from the frame image (oracle), so the winner leaves a finger clear
@@ -118,24 +131,22 @@ def test_object_under_both_fingers_costs_what_the_frame_image_says(monkeypatch):
     lands on them); shifted a quarter square aside, one finger only."""
     from tectum.hand import HAND
 
-    l, fw, w_max = HAND.finger_length, HAND.finger_width, HAND.max_opening
-    s, t, _, _ = fit.frame(float(w_max), float(l), float(fw))
-    S, T = np.meshgrid(s, t, indexing="ij")
+    l, fw = HAND.finger_length, HAND.finger_width
+    h2 = (1.0 / fit.SAMPLES) ** 2
+
+    def lesser_finger(S, T, w, d_s, d_t, dark):
+        along = (S >= d_s) & (S < d_s + l)
+        left = dark[along & (T >= d_t + w / 2) & (T < d_t + w / 2 + fw)].sum() * h2
+        right = dark[along & (T >= d_t - w / 2 - fw) & (T < d_t - w / 2)].sum() * h2
+        return min(left, right)
+
+    S, T, over_poses = _frame_oracle(lesser_finger)
     dark = (((np.abs(T) <= 1.5) & (S >= 0.5)) | ((np.abs(T) <= 2.7) & (S >= 3.0) & (S < 3.5))).astype(np.float32)
     unseen = np.zeros_like(dark)
     with_cost, cost = fit.poses(dark, unseen, HAND, xp=np)[0], fit.STRADDLE_COST
     monkeypatch.setattr(fit, "STRADDLE_COST", 0.0)
     without = fit.poses(dark, unseen, HAND, xp=np)[0]
-    ds, dt, ws = fit.pose_grid(w_max)
-    h2 = (1.0 / fit.SAMPLES) ** 2
-    lesser = np.zeros(without.shape)
-    for a, w in enumerate(ws):
-        for i, d_s in enumerate(ds):
-            for k, d_t in enumerate(dt):
-                along = (S >= d_s) & (S < d_s + l)
-                left = dark[along & (T >= d_t + w / 2) & (T < d_t + w / 2 + fw)].sum() * h2
-                right = dark[along & (T >= d_t - w / 2 - fw) & (T < d_t - w / 2)].sum() * h2
-                lesser[a, i, k] = min(left, right)
+    lesser = over_poses(dark)
     sound = np.isfinite(without)
     assert np.any(sound & (lesser > 0.05)) and np.any(sound & (lesser == 0))  # exercised both ways
     np.testing.assert_allclose((without - with_cost)[sound], cost * lesser[sound], atol=1e-3)
@@ -152,9 +163,14 @@ def test_object_before_the_palm_costs_what_the_frame_image_says(monkeypatch):
     import jax.numpy as jnp
     from tectum.hand import HAND
 
-    l, fw, w_max = HAND.finger_length, HAND.finger_width, HAND.max_opening
-    s, t, _, _ = fit.frame(float(w_max), float(l), float(fw))
-    S, T = np.meshgrid(s, t, indexing="ij")
+    fw = HAND.finger_width
+    h2 = (1.0 / fit.SAMPLES) ** 2
+
+    def before_palm(S, T, w, d_s, d_t, dark):
+        near = (S >= d_s - fw) & (S < d_s + fit.PALM_GAP) & (np.abs(T - d_t) < w / 2 + fw)
+        return dark[near].sum() * h2
+
+    S, T, over_poses = _frame_oracle(before_palm)
     dark = ((np.abs(T) <= 1.5) & (S >= 0.5)).astype(np.float32)
     unseen = np.zeros_like(dark)
     with_cost, grades = fit.poses(dark, unseen, HAND, xp=np)
@@ -164,14 +180,7 @@ def test_object_before_the_palm_costs_what_the_frame_image_says(monkeypatch):
     cost = fit.PALM_GAP_COST
     monkeypatch.setattr(fit, "PALM_GAP_COST", 0.0)
     without = fit.poses(dark, unseen, HAND, xp=np)[0]
-    ds, dt, ws = fit.pose_grid(w_max)
-    h2 = (1.0 / fit.SAMPLES) ** 2
-    zone = np.zeros(without.shape)
-    for a, w in enumerate(ws):
-        for i, d_s in enumerate(ds):
-            for k, d_t in enumerate(dt):
-                near = (S >= d_s - fw) & (S < d_s + fit.PALM_GAP) & (np.abs(T - d_t) < w / 2 + fw)
-                zone[a, i, k] = dark[near].sum() * h2
+    zone = over_poses(dark)
     sound = np.isfinite(without)
     assert np.any(sound & (zone > 0.05)) and np.any(sound & (zone == 0))  # exercised both ways
     np.testing.assert_allclose((without - with_cost)[sound], cost * zone[sound], atol=1e-3)
