@@ -23,6 +23,8 @@
 #   success  bench.success --device gpu --engine mjx, $SUCCESS_N scenes a family -> success_gpu.json
 #   adapt    bench.adapt --device gpu: the retina's adaptation stage against the raw reflex, paired and
 #            interleaved, batches $ADAPT_BATCHES -> adapt_gpu.json (not in the default stages)
+#   fit      bench.fit cost: the fit against fit=False, paired and interleaved, batches $FIT_BATCHES
+#            -> fit_cost_gpu.json (not in the default stages)
 # and log.txt (versions, the card, nvidia-smi, then everything printed). At most 8 files come back
 # from a call: run the stages over two or more calls (as above), not all at once, to keep every PNG.
 #
@@ -52,6 +54,8 @@ SUCCESS_N=${SUCCESS_N:-2048}
 SUCCESS_FAMILIES=${SUCCESS_FAMILIES:-}
 ADAPT_BATCHES=${ADAPT_BATCHES:-1,256,4096,65536}
 T_ADAPT=${T_ADAPT:-300}
+FIT_BATCHES=${FIT_BATCHES:-1024,16384,65536}
+T_FIT=${T_FIT:-300}
 STAGES=${*:-smoke reflex trials success}
 
 mkdir -p "$OUT" "$RUN"
@@ -114,7 +118,9 @@ for s in $STAGES; do
                --workers "$WORKERS" ${SUCCESS_FAMILIES:+--families $SUCCESS_FAMILIES} --json "$OUT/success_gpu.json" ;;
     adapt)   stage adapt "$T_ADAPT" "$PY" -m bench.adapt --device gpu --batch-sizes "$ADAPT_BATCHES" --repeats 15 \
                --json "$OUT/adapt_gpu.json" ;;
-    *) say "unknown stage $s (smoke, reflex, trials, success, adapt)" ;;
+    fit)     stage fit "$T_FIT" "$PY" -m bench.fit cost --batches "$FIT_BATCHES" --repeats 5 \
+               --json "$OUT/fit_cost_gpu.json" ;;
+    *) say "unknown stage $s (smoke, reflex, trials, success, adapt, fit)" ;;
   esac
 done
 say "done: $(ls "$OUT" | tr '\n' ' ')"

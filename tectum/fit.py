@@ -85,8 +85,8 @@ Candidates (``candidates``, ``choose``): the averaged command first, it turned b
 when negative information vetoes the chosen region, the next regions of the selection answer,
 strongest first), then those turned by each of ``REGION_TURNS``. A lane stops at its first clean
 full-hand pose; else the best (grade, then score) of all answers, and with no sound pose the command
-is not valid. The later candidates are fitted only where a lane of the pass still needs them, on
-those lanes alone where they are few (``COMPACT``). Measurements: docs/measurements.md,
+is not valid. The later candidates are fitted a group at a time (``GROUP``), only where a lane of the
+pass still needs them, on those fits alone where they are few (``TIERS``). Measurements: docs/measurements.md,
 bench/results/real_failure_modes.md.
 
 Offset of a half-plane edge: for a unit square and unit normal ``n``, ``a = max(|n_x|, |n_y|)``,
@@ -142,15 +142,18 @@ FULL_FRAC = 0.20
 # (``choose``).
 CLEAN_RATIO = 0.9
 FULL, CLEAN = 1, 2
-# After the first candidates most lanes have their pose: a candidate that at most 1 / COMPACT of the
-# lanes still need is fitted on those lanes alone (``choose``), so a lane searching on does not make
-# the whole pass pay for its search. By backend, as ``tectum.reflex.LANE_CHUNK``: on the CPU a pass
-# is 32 lanes, and 1 / 8 (4 lanes) took 0.63x the time of 1 / 4 per scene on every family's mix at
-# batches 32 and 256 (1 / 16: 0.94x at 32, 3.6x at 256, where passes with three searching lanes
-# fitted all 32), the same commands (docs/measurements.md); elsewhere passes hold thousands of lanes
-# and 1 / 4 stays (not measured on a card: the first candidates may need more than an eighth).
-COMPACT = {"cpu": 8}
-COMPACT_OTHER = 4
+# After the first candidates most lanes have their pose, and a lane searching on needs many: the
+# candidates are fitted a group of ``GROUP`` at a time (``choose``), by backend, and a group's fits that
+# at most a tier's share of the pass's lanes (``TIERS``, by backend: counts of fits, as fractions of
+# the pass's lanes) still need are fitted alone (gathered), so a lane searching on does not make the
+# whole pass pay for its search, nor pay one narrow fit a candidate. On the CPU a pass is 32 lanes
+# (``tectum.reflex.LANE_CHUNK``): groups of 8 and tiers of 8 and 32 fits (docs/measurements.md); one
+# candidate a group with a tier of 1 / 4 of the lanes elsewhere, where passes hold thousands of lanes
+# (a group of 8 would hold eight times the pass's fits in memory).
+GROUP = {"cpu": 8}
+GROUP_OTHER = 1
+TIERS = {"cpu": (0.25, 1.0)}
+TIERS_OTHER = (0.25,)
 MARGIN = 0.25  # strip inside each finger's face and the palm whose darkness costs MARGIN_COST
 MARGIN_COST = 4.0
 BRUSH_COST = 20.0  # per square of darkness under a finger or the palm (a sound pose allows a little)
@@ -308,70 +311,55 @@ def poses(dark, unseen, hand, xp=jnp, noise=0.0):
     sat = xp.pad(_prefix_sums(xp.stack([dark, unseen], -1), xp), ((1, 0), (1, 0), (0, 0))) * area
     step = SAMPLES // 4  # STAND_OFFS and SIDE_SHIFTS are 1/4 apart
     n_s, n_t = len(ds), len(dt)
-    span = step * (n_t - 1) + 1
-    by_row = {}  # the table's rows at (r + step i) for every stand-off i: [n_s, *, 2], per static r
-
-    def corner(r, c):  # table at (r + step i, c + step k) for every (stand-off i, side shift k): [n_s, n_t, 2]
-        if r not in by_row:
-            by_row[r] = sat[r:r + step * (n_s - 1) + 1:step]
-        rows = by_row[r]
-        if xp is np:
-            return rows[:, c:c + span:step]
-        return jax.lax.dynamic_slice_in_dim(rows, c, span, axis=1)[:, ::step]
-
-    # Each part's edges along the slot (static) and across it (one column per opening: ``cols``), so
-    # that one program reads every opening: a ``lax.map`` over the openings under JAX (the body
-    # compiled once, not once an opening), a loop under numpy.
+    # Every part is a rectangle of the hand frame: its edges along the slot are static, its edges across
+    # it move with the opening and the side shift. A band of the table (its rows at a part's far edge
+    # less those at its near edge, for every stand-off: ``[n_s, Nt + 1]``) read at the part's two column
+    # edges (static strided slices, one an opening, each over the side shifts: ``[n_s, n_w, n_t]``) gives its area at
+    # every pose: each band and each edge read once and shared by the parts that have them (the slot's
+    # edges are the fingers' inner ones), every pose of the grid in a few whole-grid operations.
+    rows = lambda s_a: sat[row(ds[0] + s_a):][:step * (n_s - 1) + 1:step]  # [n_s, Nt + 1, 2]
     hw = np.asarray(ws, np.float64) / 2
+    bands, edges = {}, {}
+
+    def edge(s_a, s_b, ch, t):  # the band (s_a, s_b) of channel ch read at column edge t: [n_s, n_w, n_t]
+        key = (s_a, s_b, ch, tuple(np.round(t, 9)))
+        if key not in edges:
+            if (s_a, s_b, ch) not in bands:
+                bands[s_a, s_b, ch] = rows(s_b)[..., ch] - rows(s_a)[..., ch]
+            v, span = bands[s_a, s_b, ch], step * (n_t - 1) + 1
+            edges[key] = xp.stack([v[:, c:c + span:step] for c in (col(dt[0] + u) for u in t)], 1)
+        return edges[key]
+
+    rect = lambda s_a, s_b, t_a, t_b, ch=0: edge(s_a, s_b, ch, t_b) - edge(s_a, s_b, ch, t_a)
     m = MARGIN
-    parts = {"slot": (0.0, l, -hw, hw), "inner": (0.0, l / 2, -hw, hw), "left": (0.0, l, hw, hw + fw),
-             "right": (0.0, l, -hw - fw, -hw), "palm": (-fw, 0.0, -hw - fw, hw + fw),
-             "margin_left": (0.0, l, hw - m, hw), "margin_right": (0.0, l, -hw, -hw + m),
-             "margin_palm": (0.0, m, -hw + m, hw - m), "palm_zone": (-fw, PALM_GAP, -hw - fw, hw + fw)}
-    cols = {k: np.array([[col(dt[0] + t) for t in ts] for ts in (t_a, t_b)], np.int32)
-            for k, (_, _, t_a, t_b) in parts.items()}
+    slot, inner = rect(0.0, l, -hw, hw), rect(0.0, l / 2, -hw, hw)
+    left, right, palm = rect(0.0, l, hw, hw + fw), rect(0.0, l, -hw - fw, -hw), rect(-fw, 0.0, -hw - fw, hw + fw)
+    unseen_parts = (rect(0.0, l, hw, hw + fw, 1) + rect(0.0, l, -hw - fw, -hw, 1)
+                    + rect(-fw, 0.0, -hw - fw, hw + fw, 1))
+    margin = rect(0.0, l, hw - m, hw) + rect(0.0, l, -hw, -hw + m) + rect(0.0, m, -hw + m, hw - m)
+    palm_zone = rect(-fw, PALM_GAP, -hw - fw, hw + fw)  # the palm stood forward by PALM_GAP: the stand-off
+
     table = lambda v: np.asarray(v, np.float64) if xp is np else jnp.asarray(v, jnp.float32)
-    w_of = table(ws)
-    limits = {"slot": table(SLOT_FRAC * l * np.asarray(ws)), "full": table(FULL_FRAC * l / 2 * np.asarray(ws)),
-              "palm_span": table(np.asarray(ws) + 2 * fw), "open": table(OPEN_GAIN * np.asarray(ws))}
-    cols = {k: (v if xp is np else jnp.asarray(v)) for k, v in cols.items()}
+    per_w = lambda v: table(np.asarray(v, np.float64)[None, :, None])  # a constant of each opening
+    w = per_w(ws)
     finger_frac = xp.maximum(FINGER_FRAC - FINGER_NOISE * noise, MIN_FRAC)
     palm_frac = xp.maximum(PALM_FRAC - FINGER_NOISE * noise, MIN_FRAC)
     inner_frac = INNER_FRAC + INNER_NOISE * noise
-    move = np.abs(np.asarray(ds))[:, None] + np.abs(np.asarray(dt))[None, :]
-
-    def opening(i):  # (scores, grades) [n_s, n_t] of opening ws[i]
-        def rect(name):  # (dark, unseen) area of the part at every (stand-off, side shift)
-            s_a, s_b = parts[name][:2]
-            r0, r1 = row(ds[0] + s_a), row(ds[0] + s_b)
-            c0, c1 = cols[name][0][i], cols[name][1][i]
-            v = corner(r1, c1) - corner(r0, c1) - corner(r1, c0) + corner(r0, c0)
-            return v[..., 0], v[..., 1]
-
-        w = w_of[i]
-        slot, inner = rect("slot")[0], rect("inner")[0]
-        (left, u_left), (right, u_right), (palm, u_palm) = rect("left"), rect("right"), rect("palm")
-        margin = rect("margin_left")[0] + rect("margin_right")[0] + rect("margin_palm")[0]
-        palm_zone = rect("palm_zone")[0]  # the palm stood forward by PALM_GAP: the stand-off
-        unseen_parts = u_left + u_right + u_palm
-        ok = ((left <= finger_frac * l * fw) & (right <= finger_frac * l * fw)
-              & (palm <= palm_frac * fw * limits["palm_span"][i]) & (unseen_parts <= UNSEEN_TOL)
-              & (slot >= limits["slot"][i]) & (inner >= inner_frac * l / 2 * w))
-        full = ok & (inner >= limits["full"][i])
-        score = (inner + slot - MARGIN_COST * margin - BRUSH_COST * (left + right + palm + unseen_parts)
-                 + limits["open"][i] - MOVE_COST * move - STRADDLE_COST * xp.minimum(left, right)
-                 - PALM_GAP_COST * palm_zone)
-        # on the score's grid of SCORE_STEP: poses whose scores tie in exact arithmetic tie in float32
-        # too, in the sheets and in the serial lists alike (the first in grid order wins), rather than
-        # rounding (sums in another order) choosing between them
-        score = xp.round(score / SCORE_STEP) * SCORE_STEP
-        grade = FULL * full.astype(xp.int32) + CLEAN * (ok & (score >= CLEAN_RATIO * (inner + slot))).astype(xp.int32)
-        return xp.where(ok, score, -xp.inf), grade
-
-    if xp is np:
-        scores, grades = zip(*(opening(i) for i in range(len(ws))))
-        return np.stack(scores), np.stack(grades)
-    return jax.lax.map(opening, jnp.arange(len(ws)))
+    move = table(np.abs(np.asarray(ds))[:, None, None] + np.abs(np.asarray(dt))[None, None, :])
+    ok = ((left <= finger_frac * l * fw) & (right <= finger_frac * l * fw)
+          & (palm <= palm_frac * fw * per_w(np.asarray(ws) + 2 * fw)) & (unseen_parts <= UNSEEN_TOL)
+          & (slot >= per_w(SLOT_FRAC * l * np.asarray(ws))) & (inner >= inner_frac * l / 2 * w))
+    full = ok & (inner >= per_w(FULL_FRAC * l / 2 * np.asarray(ws)))
+    score = (inner + slot - MARGIN_COST * margin - BRUSH_COST * (left + right + palm + unseen_parts)
+             + per_w(OPEN_GAIN * np.asarray(ws)) - MOVE_COST * move - STRADDLE_COST * xp.minimum(left, right)
+             - PALM_GAP_COST * palm_zone)
+    # on the score's grid of SCORE_STEP: poses whose scores tie in exact arithmetic tie in float32
+    # too, in the sheets and in the serial lists alike (the first in grid order wins), rather than
+    # rounding (sums in another order) choosing between them
+    score = xp.round(score / SCORE_STEP) * SCORE_STEP
+    grade = FULL * full.astype(xp.int32) + CLEAN * (ok & (score >= CLEAN_RATIO * (inner + slot))).astype(xp.int32)
+    order = lambda v: xp.moveaxis(v, 1, 0)  # [n_w, n_s, n_t]
+    return order(xp.where(ok, score, -xp.inf)), order(grade)
 
 
 def fit(picture: jax.Array, command, config, noise=0.0):
@@ -500,12 +488,14 @@ def choose(averaged, best, others, retina, config, seen=None, test=None, noise=N
     strongest first (``regional``); ``retina``, ``seen``: ``[H, W, *lanes]`` (at most one lane axis);
     ``noise``: ``[*lanes]``, the adaptation's sensor-noise estimate (default 0: ``poses``).
 
-    The candidates are one ``lax.scan`` (one fit in the program, not one a
-    candidate); each is fitted only where some lane still lacks a clean full-hand pose (a ``lax.cond``
-    on the whole pass of lanes: on the drawn families the averaged command almost always gives one,
-    and the pass skips the rest; under ``vmap`` both branches run, with the same result), on the few
-    lanes alone where at most ``1 / COMPACT`` (by backend) of them need it; the regional commands are computed
-    likewise only where a lane still needs them.
+    The candidates are one ``lax.scan`` over groups of ``GROUP`` (by backend; one fit in the program,
+    not one a candidate); a group is fitted only where some lane still lacks a clean full-hand pose (a
+    ``lax.cond`` on the whole pass of lanes: on the drawn families the averaged command almost always
+    gives one, and the pass skips the rest; under ``vmap`` both branches run, with the same result), on
+    the needed fits alone where they are at most a tier's count (``TIERS``, by backend), and read in
+    the candidates' order, so that the answer is the one of fitting them one by one; the regional
+    commands are computed likewise only where a lane still needs them. One retina (no lane axis) is
+    one lane.
 
     With ``config.fit`` off, or with a ``test`` of its own (the height reflex's), the bare command meets
     the footprint veto instead: the averaged command if ``test`` (default ``tectum.hand.clear``) passes
@@ -522,17 +512,32 @@ def choose(averaged, best, others, retina, config, seen=None, test=None, noise=N
         seen = jnp.ones(retina.shape, bool)
     # from a lane input, not a constant (shard_map: see lane_zeros below)
     noise = jnp.zeros_like(averaged.x, jnp.float32) if noise is None else jnp.asarray(noise, jnp.float32)
-    pictures = sub_square(retina, seen) if retina.ndim == 2 else jax.vmap(sub_square, in_axes=(2, 2))(retina, seen)
-    # All candidates in one scan (the fit compiled once for all of them, not once a candidate): step
-    # i < n_turn tries the averaged command turned by TURNS[i] (TURNS[0] = 0: the averaged command
-    # itself), step n_turn + t n_reg + r the r-th region's command turned by (0,) + REGION_TURNS [t],
-    # the regions computed at step n_turn only where some lane still needs them.
+    if retina.ndim == 2:  # one retina: one lane
+        one = lambda t: jax.tree_util.tree_map(lambda v: v[None], t)
+        regions = lambda: jax.tree_util.tree_map(lambda v: v[:, None], others())  # [n_orient, 1]
+        out = choose(one(averaged), one(best), regions, retina[..., None], config,
+                     seen[..., None], noise=noise[None])
+        return jax.tree_util.tree_map(lambda v: v[0], out)
+    pictures = jax.vmap(sub_square, in_axes=(2, 2))(retina, seen)
+    # The candidates in order (``candidates``): index i < n_turn is the averaged command turned by
+    # TURNS[i] (TURNS[0] = 0: the averaged command itself), n_turn + t n_reg + r the r-th region's
+    # command turned by ((0,) + REGION_TURNS)[t], the regions computed only where some lane still needs
+    # them. They are fitted a group at a time (``GROUP``, by backend; the averaged command alone first,
+    # then the turns, then the regional ones), all in one scan (the fit compiled once for all of them):
+    # each group's candidates are fitted together on the lanes that still lack a clean full-hand pose
+    # and read in order, so a lane's answer is the one the candidates give one by one (the first clean
+    # full-hand pose, else the best of all), and a lane searching on pays a few wide fits, not one
+    # narrow fit a candidate.
     turns = jnp.asarray(TURNS, jnp.float32)
     region_turns = jnp.asarray((0.0,) + REGION_TURNS, jnp.float32)
     n_turn = len(TURNS)
     shape = jax.eval_shape(others)
     n_reg = shape.x.shape[0]
-    n_steps = n_turn + n_reg * len(region_turns)
+    size = GROUP.get(jax.default_backend(), GROUP_OTHER)
+    chunk = lambda idx: [idx[k:k + size] for k in range(0, len(idx), size)]
+    groups = [[0]] + chunk(list(range(1, n_turn))) + chunk(list(range(n_turn, n_turn + n_reg * len(region_turns))))
+    groups = np.array([g + [-1] * (size - len(g)) for g in groups], np.int32)  # [n_groups, size]; -1: none
+    lanes = retina.shape[-1]
     # zeros shaped from a lane input, not constants: under shard_map the carry and both branches of
     # a cond must vary over the same mesh axes (tests/test_sharding.py, tests/test_distributed.py)
     lane_zeros = lambda s: jnp.broadcast_to(jnp.zeros_like(averaged.x, s.dtype), s.shape)
@@ -540,42 +545,62 @@ def choose(averaged, best, others, retina, config, seen=None, test=None, noise=N
     no = jnp.zeros_like(averaged.valid)
     grade0 = jnp.full_like(averaged.x, -1, jnp.int32)
     score0 = jnp.full_like(averaged.x, -jnp.inf)
-
-    few = 0 if retina.ndim == 2 else retina.shape[-1] // COMPACT.get(jax.default_backend(), COMPACT_OTHER)
+    tiers = sorted({max(int(lanes * f), 1) for f in TIERS.get(jax.default_backend(), TIERS_OTHER)} - {0})
+    tiers = [t for t in tiers if t < size * lanes]
+    flat = lambda t: jax.tree_util.tree_map(lambda v: v.reshape(-1), t)  # [size, lanes] -> [size lanes]
 
     def fit_needed(c, need):
-        """The fit of ``c`` on the lanes that ``need`` it: where at most ``few`` lanes do, on those
-        alone (gathered, fitted, scattered back; the other lanes' results are not read), else on all."""
-        if few < 1:
-            return _fit_lanes(pictures, c, config, noise)
+        """The fit of the candidates ``c`` (leaves ``[size, lanes]``) where ``need`` (``[size, lanes]``):
+        where at most a tier's count of them do, on those alone (gathered, fitted, scattered back; the
+        others' results are not read), else on all; ``(x, y, width, ok, grade, score)``, each
+        ``[size, lanes]``."""
+        c, need_f = flat(c), need.reshape(-1)
+        lane = jnp.tile(jnp.arange(lanes), size)  # each fit's lane
+        defaults = (c.x, c.y, c.width, jnp.zeros_like(c.valid), jnp.full_like(c.x, -1, jnp.int32),
+                    jnp.full_like(c.x, -jnp.inf))
 
-        def gathered(c):
-            at = jnp.argsort(~need, stable=True)[:few]  # the lanes that need it first
-            sub = _fit_lanes(pictures[at], jax.tree_util.tree_map(lambda v: v[at], c), config, noise[at])
-            return tuple(a.at[at].set(b) for a, b in zip((c.x, c.y, c.width, no, grade0, score0), sub))
+        def gathered(n):
+            def run(c):
+                at = jnp.argsort(~need_f, stable=True)[:n]  # the needed fits first
+                sub = _fit_lanes(pictures[lane[at]], jax.tree_util.tree_map(lambda v: v[at], c), config, noise[lane[at]])
+                return tuple(a.at[at].set(b) for a, b in zip(defaults, sub))
+            return run
 
-        return jax.lax.cond(jnp.sum(need) <= few, gathered, lambda c: _fit_lanes(pictures, c, config, noise), c)
+        run = lambda c: _fit_lanes(pictures[lane], c, config, noise[lane])
+        for n in reversed(tiers):  # the smallest tier that holds them
+            run = (lambda n, wider: lambda c: jax.lax.cond(jnp.sum(need_f) <= n, gathered(n), wider, c))(n, run)
+        return tuple(v.reshape(size, lanes) for v in run(c))
 
-    def step(carry, i):
-        out, grade, score, regs = carry  # the best pose so far: grade -1 where none is sound
-        need = grade < FULL + CLEAN  # a lane stops at its first clean full-hand pose
-        regs = jax.lax.cond((i == n_turn) & jnp.any(need & averaged.valid), lambda r: others(), lambda r: r, regs)
-        by_turn = jax.tree_util.tree_map(  # exactly the averaged command at step 0
+    def candidate(i, regs):  # the i-th candidate (a traced index; -1: none), leaves [lanes]
+        by_turn = jax.tree_util.tree_map(  # exactly the averaged command at index 0
             lambda a, b: jnp.where(i == 0, a, b), averaged,
-            turned(averaged, turns[jnp.minimum(i, n_turn - 1)], config.finger_length))
-        k = jnp.maximum(i - n_turn, 0)  # the regional steps' count
+            turned(averaged, turns[jnp.clip(i, 0, n_turn - 1)], config.finger_length))
+        k = jnp.maximum(i - n_turn, 0)  # the regional candidates' count
         r, t = k % n_reg, k // n_reg
         region = jax.tree_util.tree_map(lambda v: v[r], regs)
         by_region = jax.tree_util.tree_map(  # exactly the region's command while t == 0
             lambda a, b: jnp.where(t == 0, a, b), region, turned(region, region_turns[t], config.finger_length))
         cand = jax.tree_util.tree_map(lambda a, b: jnp.where(i < n_turn, a, b), by_turn, by_region)
-        need = need & cand.valid
-        x, y, width, ok_c, grade_c, score_c = jax.lax.cond(
-            jnp.any(need), lambda c: fit_needed(c, need),
-            lambda c: (c.x, c.y, c.width, no, grade0, score0), cand)
-        take = need & ok_c & ((grade_c > grade) | ((grade_c == grade) & (score_c > score)))
-        out = jax.tree_util.tree_map(lambda a, b: jnp.where(take, b, a), out, cand._replace(x=x, y=y, width=width))
-        return (out, jnp.where(take, grade_c, grade), jnp.where(take, score_c, score), regs), None
+        return cand._replace(valid=cand.valid & (i >= 0))
 
-    (out, grade, _, _), _ = jax.lax.scan(step, (averaged, grade0, score0, regs), jnp.arange(n_steps))
+    def step(carry, group):
+        out, grade, score, regs = carry  # the best pose so far: grade -1 where none is sound
+        need = grade < FULL + CLEAN  # a lane stops at its first clean full-hand pose
+        regs = jax.lax.cond(jnp.any((group >= n_turn) & (group < n_turn + n_reg)) & jnp.any(need & averaged.valid),
+                            lambda r: others(), lambda r: r, regs)
+        cands = jax.vmap(candidate, in_axes=(0, None))(group, regs)  # leaves [size, lanes]
+        wanted = need[None] & cands.valid
+        x, y, width, ok_c, grade_c, score_c = jax.lax.cond(
+            jnp.any(wanted), lambda c: fit_needed(c, wanted),
+            lambda c: (c.x, c.y, c.width, jnp.zeros_like(c.valid), jnp.full_like(c.x, -1, jnp.int32),
+                       jnp.full_like(c.x, -jnp.inf)), cands)
+        for j in range(size):  # in the candidates' order, as one by one
+            need = grade < FULL + CLEAN
+            take = need & wanted[j] & ok_c[j] & ((grade_c[j] > grade) | ((grade_c[j] == grade) & (score_c[j] > score)))
+            cand = jax.tree_util.tree_map(lambda v: v[j], cands)._replace(x=x[j], y=y[j], width=width[j])
+            out = jax.tree_util.tree_map(lambda a, b: jnp.where(take, b, a), out, cand)
+            grade, score = jnp.where(take, grade_c[j], grade), jnp.where(take, score_c[j], score)
+        return (out, grade, score, regs), None
+
+    (out, grade, _, _), _ = jax.lax.scan(step, (averaged, grade0, score0, regs), jnp.asarray(groups))
     return out._replace(valid=grade >= 0)
