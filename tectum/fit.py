@@ -522,8 +522,8 @@ def choose(averaged, best, others, retina, config, seen=None, test=None, noise=N
     # The candidates in order (``candidates``): index i < n_turn is the averaged command turned by
     # TURNS[i] (TURNS[0] = 0: the averaged command itself), n_turn + t n_reg + r the r-th region's
     # command turned by ((0,) + REGION_TURNS)[t], the regions computed only where some lane still needs
-    # them. They are fitted a group at a time (``GROUP``, by backend; the averaged command alone first,
-    # then the turns, then the regional ones), all in one scan (the fit compiled once for all of them):
+    # them. The averaged command is fitted on every lane, then the others a group at a time (``GROUP``,
+    # by backend; the turns, then the regional ones), all in one scan (the fit compiled once for all of them):
     # each group's candidates are fitted together on the lanes that still lack a clean full-hand pose
     # and read in order, so a lane's answer is the one the candidates give one by one (the first clean
     # full-hand pose, else the best of all), and a lane searching on pays a few wide fits, not one
@@ -535,7 +535,7 @@ def choose(averaged, best, others, retina, config, seen=None, test=None, noise=N
     n_reg = shape.x.shape[0]
     size = GROUP.get(jax.default_backend(), GROUP_OTHER)
     chunk = lambda idx: [idx[k:k + size] for k in range(0, len(idx), size)]
-    groups = [[0]] + chunk(list(range(1, n_turn))) + chunk(list(range(n_turn, n_turn + n_reg * len(region_turns))))
+    groups = chunk(list(range(1, n_turn))) + chunk(list(range(n_turn, n_turn + n_reg * len(region_turns))))
     groups = np.array([g + [-1] * (size - len(g)) for g in groups], np.int32)  # [n_groups, size]; -1: none
     lanes = retina.shape[-1]
     # zeros shaped from a lane input, not constants: under shard_map the carry and both branches of
@@ -602,5 +602,10 @@ def choose(averaged, best, others, retina, config, seen=None, test=None, noise=N
             grade, score = jnp.where(take, grade_c[j], grade), jnp.where(take, score_c[j], score)
         return (out, grade, score, regs), None
 
-    (out, grade, _, _), _ = jax.lax.scan(step, (averaged, grade0, score0, regs), jnp.asarray(groups))
+    # the averaged command on every lane (almost every lane's answer: no gathering), then the groups
+    x, y, width, ok, grade, score = _fit_lanes(pictures, averaged, config, noise)
+    ok = averaged.valid & ok
+    first = jax.tree_util.tree_map(lambda a, b: jnp.where(ok, b, a), averaged, averaged._replace(x=x, y=y, width=width))
+    carry = (first, jnp.where(ok, grade, grade0), jnp.where(ok, score, score0), regs)
+    (out, grade, _, _), _ = jax.lax.scan(step, carry, jnp.asarray(groups))
     return out._replace(valid=grade >= 0)
