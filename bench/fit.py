@@ -6,9 +6,9 @@ drawn families, and soundness on real objects of a training split. Issue 8's bou
   python -m bench.fit families --n 24 --json bench/results/fit_families.json
   python -m bench.fit real --split urdf_train --n 48 --yardstick bench/results/real_urdf_train.json
 
-cost      per-scene time of ``tectum.reflex`` on 50 x 50 family scenes (``bench.reflex.scene_pool``) at
-          each batch, both configs compiled first, then ``--repeats`` rounds of paired, interleaved calls
-          (the order alternates each round); medians, and the median of the rounds' ratios. Issue 8: at
+cost      per-scene time of ``tectum.reflex`` on 50 x 50 family scenes (``bench.reflex.scene_pool``, at
+          most ``POOL`` drawn, cycled to the batch) at each batch, both configs compiled first, then
+          ``--repeats`` rounds of paired, interleaved calls (the order alternates each round); medians, and the median of the rounds' ratios. Issue 8: at
           the best batch the fit no more than 1.5x slower per scene. Then ``by_family``: the same at
           the smallest batch on each family alone (where the cost lies: a scene no pose can grasp
           tries every candidate before it is declined).
@@ -64,6 +64,16 @@ def _paired_rounds(x, repeats, cfgs):
     return t
 
 
+# Scenes drawn at most this many (rasterising is host work: 65,536 scenes of every family took longer
+# than a GPU stage's time), cycled to the batch; the round-robin pool keeps its mix in every prefix.
+POOL = 1024
+
+
+def _cycled(pool, b):
+    """``b`` retinas: ``pool [n, H, W]`` repeated in order."""
+    return pool[np.arange(b) % len(pool)]
+
+
 def cost(batches, repeats, seed=0, write=None):
     """Per-scene seconds of both configs at each batch: paired interleaved rounds, medians."""
     import jax
@@ -73,8 +83,8 @@ def cost(batches, repeats, seed=0, write=None):
     cfgs = _configs()
     out = {}
     for b in batches:
-        pool, source = scene_pool(b, "sim", seed)
-        t = _paired_rounds(jax.device_put(pool), repeats, cfgs)
+        pool, source = scene_pool(min(b, POOL), "sim", seed)
+        t = _paired_rounds(jax.device_put(_cycled(pool, b)), repeats, cfgs)
         ratios = [f / o for f, o in zip(t["fit"], t["off"])]
         out[str(b)] = {"per_scene_s": {k: float(np.median(v)) for k, v in t.items()},
                        "ratio_of_medians": float(np.median(t["fit"]) / np.median(t["off"])),
@@ -105,7 +115,8 @@ def _by_family(b, repeats, seed, cfgs):
 
     out = {}
     for fam in FAMILIES:
-        x = jax.device_put(np.stack([s.retina for s in scenes.generate(fam, b, seed)]).astype(np.float32))
+        pool = np.stack([s.retina for s in scenes.generate(fam, min(b, POOL), seed)]).astype(np.float32)
+        x = jax.device_put(_cycled(pool, b))
         t = _paired_rounds(x, repeats, cfgs)
         per = {k: float(np.median(v)) for k, v in t.items()}
         out[fam] = {"per_scene_s": per, "ratio_of_medians": per["fit"] / per["off"]}
