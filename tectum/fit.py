@@ -542,10 +542,9 @@ def choose(averaged, best, others, retina, config, seen=None, test=None, noise=N
     # a cond must vary over the same mesh axes (tests/test_sharding.py, tests/test_distributed.py)
     lane_zeros = lambda s: jnp.broadcast_to(jnp.zeros_like(averaged.x, s.dtype), s.shape)
     regs = jax.tree_util.tree_map(lane_zeros, shape)
-    no = jnp.zeros_like(averaged.valid)
     grade0 = jnp.full_like(averaged.x, -1, jnp.int32)
     score0 = jnp.full_like(averaged.x, -jnp.inf)
-    tiers = sorted({max(int(lanes * f), 1) for f in TIERS.get(jax.default_backend(), TIERS_OTHER)} - {0})
+    tiers = sorted({max(int(lanes * f), 1) for f in TIERS.get(jax.default_backend(), TIERS_OTHER)})
     tiers = [t for t in tiers if t < size * lanes]
     flat = lambda t: jax.tree_util.tree_map(lambda v: v.reshape(-1), t)  # [size, lanes] -> [size lanes]
 
@@ -586,7 +585,7 @@ def choose(averaged, best, others, retina, config, seen=None, test=None, noise=N
     def step(carry, group):
         out, grade, score, regs = carry  # the best pose so far: grade -1 where none is sound
         need = grade < FULL + CLEAN  # a lane stops at its first clean full-hand pose
-        regs = jax.lax.cond(jnp.any((group >= n_turn) & (group < n_turn + n_reg)) & jnp.any(need & averaged.valid),
+        regs = jax.lax.cond(jnp.any(group == n_turn) & jnp.any(need & averaged.valid),  # the first regional group
                             lambda r: others(), lambda r: r, regs)
         cands = jax.vmap(candidate, in_axes=(0, None))(group, regs)  # leaves [size, lanes]
         wanted = need[None] & cands.valid
