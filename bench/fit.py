@@ -8,8 +8,9 @@ drawn families, and soundness on real objects of a training split. Issue 8's bou
 
 cost      per-scene time of ``tectum.reflex`` on 50 x 50 family scenes (``bench.reflex.scene_pool``, at
           most ``POOL`` drawn, cycled to the batch) at each batch, both configs compiled first, then
-          ``--repeats`` rounds of paired, interleaved calls (the order alternates each round); medians, and the median of the rounds' ratios. Issue 8: at
-          the best batch the fit no more than 1.5x slower per scene. Then ``by_family``: the same at
+          ``--repeats`` rounds of paired, interleaved calls (the order alternates each round); medians,
+          and the median of the rounds' ratios. Issue 8: at the best batch the fit no more than 1.5x
+          slower per scene. Then ``by_family``: the same at
           the smallest batch on each family alone (where the cost lies: a scene no pose can grasp
           tries every candidate before it is declined).
 families  soundness of both configs on every graspable drawn family (``tectum.sim.scenes.GRASPABLE``):

@@ -422,10 +422,7 @@ def sub_square(retina: jax.Array, seen=None) -> jax.Array:
 
 
 def _fit_lanes(pictures, command, config, noise):
-    """``fit`` on ``pictures [H, W, 4]`` or ``[lanes, H, W, 4]``, ``command`` leaves and ``noise``
-    ``[*lanes]``."""
-    if pictures.ndim == 3:
-        return fit(pictures, command, config, noise)
+    """``fit`` on ``pictures [lanes, H, W, 4]``, ``command`` leaves and ``noise`` ``[lanes]``."""
     return jax.vmap(fit, in_axes=(0, 0, None, 0))(pictures, command, config, noise)
 
 
@@ -488,8 +485,8 @@ def choose(averaged, best, others, retina, config, seen=None, test=None, noise=N
     strongest first (``regional``); ``retina``, ``seen``: ``[H, W, *lanes]`` (at most one lane axis);
     ``noise``: ``[*lanes]``, the adaptation's sensor-noise estimate (default 0: ``poses``).
 
-    The candidates are one ``lax.scan`` over groups of ``GROUP`` (by backend; one fit in the program,
-    not one a candidate); a group is fitted only where some lane still lacks a clean full-hand pose (a
+    The candidates are one ``lax.scan`` over groups of ``GROUP`` (by backend; the fit traced once for
+    the averaged command and once a tier, not once a candidate); a group is fitted only where some lane still lacks a clean full-hand pose (a
     ``lax.cond`` on the whole pass of lanes: on the drawn families the averaged command almost always
     gives one, and the pass skips the rest; under ``vmap`` both branches run, with the same result), on
     the needed fits alone where they are at most a tier's count (``TIERS``, by backend), and read in
@@ -523,7 +520,7 @@ def choose(averaged, best, others, retina, config, seen=None, test=None, noise=N
     # TURNS[i] (TURNS[0] = 0: the averaged command itself), n_turn + t n_reg + r the r-th region's
     # command turned by ((0,) + REGION_TURNS)[t], the regions computed only where some lane still needs
     # them. The averaged command is fitted on every lane, then the others a group at a time (``GROUP``,
-    # by backend; the turns, then the regional ones), all in one scan (the fit compiled once for all of them):
+    # by backend; the turns, then the regional ones), all in one scan (not one fit a candidate):
     # each group's candidates are fitted together on the lanes that still lack a clean full-hand pose
     # and read in order, so a lane's answer is the one the candidates give one by one (the first clean
     # full-hand pose, else the best of all), and a lane searching on pays a few wide fits, not one
@@ -547,28 +544,30 @@ def choose(averaged, best, others, retina, config, seen=None, test=None, noise=N
     tiers = sorted({max(int(lanes * f), 1) for f in TIERS.get(jax.default_backend(), TIERS_OTHER)})
     tiers = [t for t in tiers if t < size * lanes]
     flat = lambda t: jax.tree_util.tree_map(lambda v: v.reshape(-1), t)  # [size, lanes] -> [size lanes]
+    # a fit's answer where it was not fitted (not sound, so never taken): leaves of any shape
+    unfitted = lambda c: (c.x, c.y, c.width, jnp.zeros_like(c.valid), jnp.full_like(c.x, -1, jnp.int32),
+                          jnp.full_like(c.x, -jnp.inf))
 
     def fit_needed(c, need):
         """The fit of the candidates ``c`` (leaves ``[size, lanes]``) where ``need`` (``[size, lanes]``):
         where at most a tier's count of them do, on those alone (gathered, fitted, scattered back; the
         others' results are not read), else on all; ``(x, y, width, ok, grade, score)``, each
         ``[size, lanes]``."""
-        c, need_f = flat(c), need.reshape(-1)
+        need_f = need.reshape(-1)
         lane = jnp.tile(jnp.arange(lanes), size)  # each fit's lane
-        defaults = (c.x, c.y, c.width, jnp.zeros_like(c.valid), jnp.full_like(c.x, -1, jnp.int32),
-                    jnp.full_like(c.x, -jnp.inf))
 
         def gathered(n):
             def run(c):
-                at = jnp.argsort(~need_f, stable=True)[:n]  # the needed fits first
+                c, at = flat(c), jnp.argsort(~need_f, stable=True)[:n]  # the needed fits first
                 sub = _fit_lanes(pictures[lane[at]], jax.tree_util.tree_map(lambda v: v[at], c), config, noise[lane[at]])
-                return tuple(a.at[at].set(b) for a, b in zip(defaults, sub))
+                return tuple(a.at[at].set(b).reshape(size, lanes) for a, b in zip(unfitted(c), sub))
             return run
 
-        run = lambda c: _fit_lanes(pictures[lane], c, config, noise[lane])
+        # every fit: each slot of the group over the pass's own pictures (no copy of them a slot)
+        run = lambda c: jax.vmap(lambda s: _fit_lanes(pictures, s, config, noise))(c)
         for n in reversed(tiers):  # the smallest tier that holds them
             run = (lambda n, wider: lambda c: jax.lax.cond(jnp.sum(need_f) <= n, gathered(n), wider, c))(n, run)
-        return tuple(v.reshape(size, lanes) for v in run(c))
+        return run(c)
 
     def candidate(i, regs):  # the i-th candidate (a traced index; -1: none), leaves [lanes]
         by_turn = jax.tree_util.tree_map(  # exactly the averaged command at index 0
@@ -590,9 +589,7 @@ def choose(averaged, best, others, retina, config, seen=None, test=None, noise=N
         cands = jax.vmap(candidate, in_axes=(0, None))(group, regs)  # leaves [size, lanes]
         wanted = need[None] & cands.valid
         x, y, width, ok_c, grade_c, score_c = jax.lax.cond(
-            jnp.any(wanted), lambda c: fit_needed(c, wanted),
-            lambda c: (c.x, c.y, c.width, jnp.zeros_like(c.valid), jnp.full_like(c.x, -1, jnp.int32),
-                       jnp.full_like(c.x, -jnp.inf)), cands)
+            jnp.any(wanted), lambda c: fit_needed(c, wanted), unfitted, cands)
         for j in range(size):  # in the candidates' order, as one by one
             need = grade < FULL + CLEAN
             take = need & wanted[j] & ok_c[j] & ((grade_c[j] > grade) | ((grade_c[j] == grade) & (score_c[j] > score)))
