@@ -3,6 +3,7 @@ against the footprint veto it replaces (``fit=False``), measured in one run: cos
 drawn families, and soundness on real objects of a training split. Issue 8's bounds.
 
   python -m bench.fit cost --batches 256,1024 --repeats 9 --json bench/results/fit_cost_cpu.json
+  python -m bench.fit before --batches 32,256,1024 --repeats 7 --json bench/results/fit_before_cpu.json
   python -m bench.fit families --n 24 --json bench/results/fit_families.json
   python -m bench.fit real --split urdf_train --n 48 --yardstick bench/results/real_urdf_train.json
 
@@ -17,6 +18,12 @@ families  soundness of both configs on every graspable drawn family (``tectum.si
           ``true`` by CONVENTIONS.md's reading on the scene's polygons (``sim.objects.sound_on_shape``,
           exact areas), ``retina`` by ``tectum.hand.sound`` on the retina's squares (the footprint veto's
           own square-level reading, which a sub-square fit is not bound by). Issue 8: >= 99% sound.
+before    the bound itself: ``tectum.reflex`` (default config) of this checkout against the code of
+          ``--commit`` (default ``BEFORE``, the last commit before issue 8's fit) on the same retinas
+          (the cost pool), each in its own process (a ``git worktree`` of that commit beside this
+          one; needs the repository's history), paired interleaved rounds, medians; the best batch
+          against the best batch. ``fit=False`` is not that baseline: it keeps the later stages
+          (issue 14's adaptation) that the code before the fit did not have.
 real      on a training split's first ``--n`` objects in ``bench.real``'s seeded order: of those with a
           sound pose by the exhaustive search on the true shape (graspable), the share each config grasps
           soundly on the true shape, and the share it withholds (``valid=False``); of the others, the
@@ -37,6 +44,7 @@ import numpy as np
 from bench import _common
 
 CONFIGS = ("off", "fit")
+BEFORE = "52082c0"  # the last commit before issue 8's fit (tectum.fit came in a8c2ad2)
 
 
 def _configs():
@@ -126,6 +134,77 @@ def _by_family(b, repeats, seed, cfgs):
     return out
 
 
+# Run in each tree's own process (its tectum on PYTHONPATH): times ``tectum.reflex`` on the saved
+# retinas at each batch, once a line asked for; "ready" once every batch is compiled and warmed.
+_WORKER = """
+import sys, time, numpy as np, jax, tectum
+x = np.load(sys.argv[1])["x"]
+xs = {b: jax.device_put(x[np.arange(b) % len(x)]) for b in map(int, sys.argv[2].split(","))}
+for v in xs.values():
+    jax.block_until_ready(tectum.reflex(v)); jax.block_until_ready(tectum.reflex(v))
+print("ready", flush=True)
+for line in sys.stdin:
+    v = xs[int(line)]; t0 = time.perf_counter(); jax.block_until_ready(tectum.reflex(v))
+    print(time.perf_counter() - t0, flush=True)
+"""
+
+
+def before(batches, repeats, commit=BEFORE, seed=0):
+    """Per-scene seconds of ``tectum.reflex`` (each tree's default config) here and at ``commit`` on
+    the same retinas: paired interleaved rounds, medians, the ratio at each batch and best against
+    best (issue 8's bound: at most 1.5)."""
+    import os
+    import subprocess
+    import sys
+    import tempfile
+
+    from bench.reflex import scene_pool
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    git = lambda *a: subprocess.run(["git", *a], cwd=root, capture_output=True, text=True)
+    full = git("rev-parse", "--verify", f"{commit}^{{commit}}")
+    if full.returncode != 0:
+        raise SystemExit(f"bench.fit before: commit {commit} is not in this repository's history "
+                         "(a shallow clone? fetch the history first)")
+    pool, source = scene_pool(min(max(batches), POOL), "sim", seed)
+    with tempfile.TemporaryDirectory() as tmp:
+        tree = os.path.join(tmp, "before")
+        add = git("worktree", "add", "--detach", tree, full.stdout.strip())
+        if add.returncode != 0:
+            raise SystemExit(f"bench.fit before: git worktree add failed: {add.stderr.strip()}")
+        try:
+            np.savez(os.path.join(tmp, "pool.npz"), x=pool.astype(np.float32))
+            arg = ",".join(map(str, batches))
+            procs = {k: subprocess.Popen([sys.executable, "-c", _WORKER, os.path.join(tmp, "pool.npz"), arg],
+                                         cwd=r, env={**os.environ, "PYTHONPATH": os.pathsep.join([r] + [q for q in [os.environ.get("PYTHONPATH")] if q])}, stdin=subprocess.PIPE,
+                                         stdout=subprocess.PIPE, text=True)
+                     for k, r in (("here", root), ("before", tree))}
+            for k, p in procs.items():
+                if p.stdout.readline().strip() != "ready":
+                    raise SystemExit(f"bench.fit before: the {k} worker failed (its error is above)")
+            t = {k: {b: [] for b in batches} for k in procs}
+            for r in range(repeats):
+                for b in batches:
+                    for k in (("here", "before") if r % 2 == 0 else ("before", "here")):
+                        procs[k].stdin.write(f"{b}\n")
+                        procs[k].stdin.flush()
+                        t[k][b].append(float(procs[k].stdout.readline()) / b)
+            for p in procs.values():
+                p.stdin.close()
+                p.wait(timeout=60)
+        finally:
+            git("worktree", "remove", "--force", tree)
+    per = {k: {str(b): float(np.median(v)) for b, v in d.items()} for k, d in t.items()}
+    out = {"commit": commit, "scenes": source, "repeats": repeats, "per_scene_s": per,
+           "ratio": {str(b): per["here"][str(b)] / per["before"][str(b)] for b in batches},
+           "best_ratio": min(per["here"].values()) / min(per["before"].values()), "bound": 1.5}
+    for b in batches:
+        print(f"batch {b}: here {1e3 * per['here'][str(b)]:.3f} ms/scene, before ({commit}) "
+              f"{1e3 * per['before'][str(b)]:.3f}, ratio {out['ratio'][str(b)]:.2f}", flush=True)
+    print(f"best against best: {out['best_ratio']:.2f} (bound 1.5)", flush=True)
+    return out
+
+
 def _judge_true(geoms, cmd, shape):
     from tectum.sim.objects import sound_on_shape
 
@@ -209,7 +288,7 @@ def real(split, n, seed, cell, yardstick=None):
 
 def main(argv=None):
     p = argparse.ArgumentParser(prog="python -m bench.fit", description=__doc__.split("\n\n")[0])
-    p.add_argument("what", choices=("cost", "families", "real"))
+    p.add_argument("what", choices=("cost", "before", "families", "real"))
     p.add_argument("--batches", default="256,1024")
     p.add_argument("--repeats", type=int, default=9)
     p.add_argument("--n", type=int, default=24)
@@ -217,6 +296,7 @@ def main(argv=None):
     p.add_argument("--split", default="urdf_train", choices=("urdf_train", "rgb_train"))
     p.add_argument("--cell", type=float, default=1.0)
     p.add_argument("--yardstick", default=None, help="a bench.real JSON of the same split, seed and cell")
+    p.add_argument("--commit", default=BEFORE, help="bench.fit before: the code to compare with")
     p.add_argument("--json", default=None)
     a = p.parse_args(argv)
     _common.use_cache()
@@ -224,6 +304,8 @@ def main(argv=None):
     if a.what == "cost":
         partial = (lambda r: _common.write_json(a.json, {**result, **r, "partial": True})) if a.json else None
         result.update(cost([int(b) for b in a.batches.split(",")], a.repeats, 0 if a.seed is None else a.seed, partial))
+    elif a.what == "before":
+        result.update(before([int(b) for b in a.batches.split(",")], a.repeats, a.commit, 0 if a.seed is None else a.seed))
     elif a.what == "families":
         result.update(families(a.n, 5 if a.seed is None else a.seed))
     else:

@@ -25,6 +25,8 @@
 #            interleaved, batches $ADAPT_BATCHES -> adapt_gpu.json (not in the default stages)
 #   fit      bench.fit cost: the fit against fit=False, paired and interleaved, batches $FIT_BATCHES
 #            -> fit_cost_gpu.json (not in the default stages)
+#   before   bench.fit before: this code's reflex against the code before issue 8's fit, batches
+#            $BEFORE_BATCHES -> fit_before_gpu.json (not in the default stages; needs the git history)
 # and log.txt (versions, the card, nvidia-smi, then everything printed). At most 8 files come back
 # from a call: run the stages over two or more calls (as above), not all at once, to keep every PNG.
 #
@@ -56,6 +58,8 @@ ADAPT_BATCHES=${ADAPT_BATCHES:-1,256,4096,65536}
 T_ADAPT=${T_ADAPT:-300}
 FIT_BATCHES=${FIT_BATCHES:-1024,16384,65536}
 T_FIT=${T_FIT:-300}
+BEFORE_BATCHES=${BEFORE_BATCHES:-4096,16384,65536}
+T_BEFORE=${T_BEFORE:-240}
 STAGES=${*:-smoke reflex trials success}
 
 mkdir -p "$OUT" "$RUN"
@@ -120,7 +124,9 @@ for s in $STAGES; do
                --json "$OUT/adapt_gpu.json" ;;
     fit)     stage fit "$T_FIT" "$PY" -m bench.fit cost --batches "$FIT_BATCHES" --repeats 5 \
                --json "$OUT/fit_cost_gpu.json" ;;
-    *) say "unknown stage $s (smoke, reflex, trials, success, adapt, fit)" ;;
+    before)  stage before "$T_BEFORE" "$PY" -m bench.fit before --batches "$BEFORE_BATCHES" --repeats 5 \
+               --json "$OUT/fit_before_gpu.json" ;;
+    *) say "unknown stage $s (smoke, reflex, trials, success, adapt, fit, before)" ;;
   esac
 done
 say "done: $(ls "$OUT" | tr '\n' ' ')"
