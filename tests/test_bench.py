@@ -179,3 +179,28 @@ def test_mjx_batch_sharded_over_two_devices_matches_unsharded():
     assert r["n"] == 8
     assert r["success"] == one.success.tolist()
     assert np.nanmax(np.abs(np.asarray(r["lift"], float) - one.lift)) <= LIFT_TOL
+
+
+def test_fit_before_refuses_a_commit_not_in_the_history():
+    from bench import fit
+
+    with pytest.raises(SystemExit, match="not in this repository's history"):
+        fit.before([2], 1, commit="0" * 40)
+
+
+@pytest.mark.slow
+def test_fit_before_runs_both_trees_and_removes_its_worktree():
+    """``bench.fit before`` against this checkout's own HEAD: both workers answer every round, and the
+    temporary worktree is gone afterwards (no timing is asserted: timings live in the benchmarks)."""
+    from bench import fit
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(fit.__file__)))
+    if subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True).returncode != 0:
+        pytest.skip("not a git checkout")
+    trees = lambda: subprocess.run(["git", "worktree", "list"], cwd=root, capture_output=True, text=True).stdout
+    had = trees()
+    r = fit.before([2], 2, commit="HEAD")
+    assert set(r["per_scene_s"]) == {"here", "before"}
+    assert all(v["2"] > 0 for v in r["per_scene_s"].values())
+    assert r["ratio"]["2"] > 0 and r["bound"] == 1.5
+    assert trees() == had
