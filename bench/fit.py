@@ -175,10 +175,11 @@ def before(batches, repeats, commit=BEFORE, seed=0):
         try:
             np.savez(os.path.join(tmp, "pool.npz"), x=pool.astype(np.float32))
             arg = ",".join(map(str, batches))
+            path = lambda r: os.pathsep.join([r] + ([os.environ["PYTHONPATH"]] if os.environ.get("PYTHONPATH") else []))
             procs = {k: subprocess.Popen([sys.executable, "-c", _WORKER, os.path.join(tmp, "pool.npz"), arg],
-                                         cwd=r, env={**os.environ, "PYTHONPATH": os.pathsep.join([r] + [q for q in [os.environ.get("PYTHONPATH")] if q])}, stdin=subprocess.PIPE,
-                                         stdout=subprocess.PIPE, text=True)
-                     for k, r in (("here", root), ("before", tree))}
+                                         cwd=r, env={**os.environ, "PYTHONPATH": path(r)}, text=True,
+                                         stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+                     for k, r in (("here", root), ("before", tree))}  # each tree's tectum first
             for k, p in procs.items():
                 if p.stdout.readline().strip() != "ready":
                     raise SystemExit(f"bench.fit before: the {k} worker failed (its error is above)")

@@ -143,18 +143,17 @@ FULL_FRAC = 0.20
 CLEAN_RATIO = 0.9
 FULL, CLEAN = 1, 2
 # After the first candidates most lanes have their pose, and a lane searching on needs many: the
-# candidates are fitted a group of ``GROUP`` at a time (``choose``), by backend, and a group's fits that
+# candidates are fitted a group of ``GROUP`` at a time (``choose``), and a group's fits that
 # at most a tier's share of the pass's lanes (``TIERS``, by backend: counts of fits, as fractions of
 # the pass's lanes) still need are fitted alone (gathered), so a lane searching on does not make the
 # whole pass pay for its search, nor pay one narrow fit a candidate. On the CPU a pass is 32 lanes
-# (``tectum.reflex.LANE_CHUNK``): groups of 8 and tiers of 8, 16 and 32 fits (the tier of 16: 0.89x the
-# time a scene of tiers of 8 and 32 at batch 256 of the family mix, and 6 s more to compile). Elsewhere a pass holds
-# thousands of lanes (``tectum.reflex.LANE_CELLS``): groups of 8 too, with tiers of 1/16 .. 1 of the
-# pass's lanes (one H100, batch 16,384 of the family mix: 2.74x ``fit=False`` against 4.28x one a
-# group with a tier of 1/4, small_blob alone 1.43x against 4.25x; at 65,536 3.08x against 4.72x,
-# 15.6 GB at the peak; the same commands; docs/measurements.md).
-GROUP = {"cpu": 8}
-GROUP_OTHER = 8
+# (``tectum.reflex.LANE_CHUNK``): tiers of 8, 16 and 32 fits (the tier of 16: 0.89x the time a scene
+# of tiers of 8 and 32 at batch 256 of the family mix, and 6 s more to compile). Elsewhere a pass
+# holds thousands of lanes (``tectum.reflex.LANE_CELLS``): tiers of 1/16 .. 1 of the pass's lanes (one
+# H100, batch 16,384 of the family mix: 2.74x ``fit=False`` against 4.28x with one candidate a group
+# and a tier of 1/4, small_blob alone 1.43x against 4.25x; at 65,536 3.08x against 4.72x, 15.6 GB at
+# the peak; the same commands; docs/measurements.md).
+GROUP = 8
 TIERS = {"cpu": (0.25, 0.5, 1.0)}
 TIERS_OTHER = (0.0625, 0.125, 0.25, 0.5, 1.0)
 MARGIN = 0.25  # strip inside each finger's face and the palm whose darkness costs MARGIN_COST
@@ -488,7 +487,7 @@ def choose(averaged, best, others, retina, config, seen=None, test=None, noise=N
     strongest first (``regional``); ``retina``, ``seen``: ``[H, W, *lanes]`` (at most one lane axis);
     ``noise``: ``[*lanes]``, the adaptation's sensor-noise estimate (default 0: ``poses``).
 
-    The candidates are one ``lax.scan`` over groups of ``GROUP`` (by backend; the fit traced once for
+    The candidates are one ``lax.scan`` over groups of ``GROUP`` (the fit traced once for
     the averaged command and once a tier, not once a candidate); a group is fitted only where some lane still lacks a clean full-hand pose (a
     ``lax.cond`` on the whole pass of lanes: on the drawn families the averaged command almost always
     gives one, and the pass skips the rest; under ``vmap`` both branches run, with the same result), on
@@ -522,8 +521,8 @@ def choose(averaged, best, others, retina, config, seen=None, test=None, noise=N
     # The candidates in order (``candidates``): index i < n_turn is the averaged command turned by
     # TURNS[i] (TURNS[0] = 0: the averaged command itself), n_turn + t n_reg + r the r-th region's
     # command turned by ((0,) + REGION_TURNS)[t], the regions computed only where some lane still needs
-    # them. The averaged command is fitted on every lane, then the others a group at a time (``GROUP``,
-    # by backend; the turns, then the regional ones), all in one scan (not one fit a candidate):
+    # them. The averaged command is fitted on every lane, then the others a group at a time (``GROUP``:
+    # the turns, then the regional ones), all in one scan (not one fit a candidate):
     # each group's candidates are fitted together on the lanes that still lack a clean full-hand pose
     # and read in order, so a lane's answer is the one the candidates give one by one (the first clean
     # full-hand pose, else the best of all), and a lane searching on pays a few wide fits, not one
@@ -533,7 +532,7 @@ def choose(averaged, best, others, retina, config, seen=None, test=None, noise=N
     n_turn = len(TURNS)
     shape = jax.eval_shape(others)
     n_reg = shape.x.shape[0]
-    size = GROUP.get(jax.default_backend(), GROUP_OTHER)
+    size = GROUP
     chunk = lambda idx: [idx[k:k + size] for k in range(0, len(idx), size)]
     groups = chunk(list(range(1, n_turn))) + chunk(list(range(n_turn, n_turn + n_reg * len(region_turns))))
     groups = np.array([g + [-1] * (size - len(g)) for g in groups], np.int32)  # [n_groups, size]; -1: none
