@@ -147,14 +147,13 @@ FULL, CLEAN = 1, 2
 # at most a tier's share of the pass's lanes (``TIERS``, by backend: counts of fits, as fractions of
 # the pass's lanes) still need are fitted alone (gathered), so a lane searching on does not make the
 # whole pass pay for its search, nor pay one narrow fit a candidate. On the CPU a pass is 32 lanes
-# (``tectum.reflex.LANE_CHUNK``): tiers of 8, 16 and 32 fits (the tier of 16: 0.89x the time a scene
-# of tiers of 8 and 32 at batch 256 of the family mix, and 6 s more to compile). Elsewhere a pass
+# (``tectum.reflex.LANE_CHUNK``): tiers of 8 and 32 fits (docs/measurements.md). Elsewhere a pass
 # holds thousands of lanes (``tectum.reflex.LANE_CELLS``): tiers of 1/16 .. 1 of the pass's lanes (one
 # H100, batch 16,384 of the family mix: 2.74x ``fit=False`` against 4.28x with one candidate a group
 # and a tier of 1/4, small_blob alone 1.43x against 4.25x; at 65,536 3.08x against 4.72x, 15.6 GB at
 # the peak; the same commands; docs/measurements.md).
 GROUP = 8
-TIERS = {"cpu": (0.25, 0.5, 1.0)}
+TIERS = {"cpu": (0.25, 1.0)}
 TIERS_OTHER = (0.0625, 0.125, 0.25, 0.5, 1.0)
 MARGIN = 0.25  # strip inside each finger's face and the palm whose darkness costs MARGIN_COST
 MARGIN_COST = 4.0
