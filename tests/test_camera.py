@@ -13,6 +13,17 @@ from tectum.sim import heights
 camera = pytest.importorskip("tectum.sim.camera")
 
 
+@pytest.fixture(autouse=True, scope="module")
+def _no_cache_writes():
+    """No persistent-cache writes from this module: XLA's serialisation of the height reflex's program
+    crashed an xdist worker here with a segmentation fault in two clean-clone runs of the suite (one in
+    four, then one in three; ``put_executable_and_time`` -> ``serialize``). These programs compile in
+    seconds, and the MJX ones elsewhere keep the cache."""
+    jax.config.update("jax_enable_compilation_cache", False)
+    yield
+    jax.config.update("jax_enable_compilation_cache", True)
+
+
 def test_back_projection_of_a_flat_table_is_its_grid():
     cam = camera.Camera(size=64)
     depth = np.full((64, 64), cam.height)
