@@ -18,10 +18,12 @@ def _no_cache_writes():
     """No persistent-cache writes from this module: XLA's serialisation of the height reflex's program
     crashed an xdist worker here with a segmentation fault in two clean-clone runs of the suite (one in
     four, then one in three; ``put_executable_and_time`` -> ``serialize``). These programs compile in
-    seconds, and the MJX ones elsewhere keep the cache."""
-    jax.config.update("jax_enable_compilation_cache", False)
+    seconds, and the MJX ones elsewhere keep the cache. JAX reads the threshold at each write
+    (``jax_enable_compilation_cache`` is read once, when the cache starts)."""
+    old = jax.config.jax_persistent_cache_min_compile_time_secs
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1e9)
     yield
-    jax.config.update("jax_enable_compilation_cache", True)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", old)
 
 
 def test_back_projection_of_a_flat_table_is_its_grid():
