@@ -302,15 +302,17 @@ def main(argv=None):
     a = p.parse_args(argv)
     _common.use_cache()
     result = {"program": f"bench.fit {a.what}", "machine": _common.machine()}
+    batches = [int(b) for b in a.batches.split(",")]
+    seed = (5 if a.what == "families" else 0) if a.seed is None else a.seed
     if a.what == "cost":
         partial = (lambda r: _common.write_json(a.json, {**result, **r, "partial": True})) if a.json else None
-        result.update(cost([int(b) for b in a.batches.split(",")], a.repeats, 0 if a.seed is None else a.seed, partial))
+        result.update(cost(batches, a.repeats, seed, partial))
     elif a.what == "before":
-        result.update(before([int(b) for b in a.batches.split(",")], a.repeats, a.commit, 0 if a.seed is None else a.seed))
+        result.update(before(batches, a.repeats, a.commit, seed))
     elif a.what == "families":
-        result.update(families(a.n, 5 if a.seed is None else a.seed))
+        result.update(families(a.n, seed))
     else:
-        result.update(real(a.split, a.n, 0 if a.seed is None else a.seed, a.cell, a.yardstick))
+        result.update(real(a.split, a.n, seed, a.cell, a.yardstick))
     if a.json:
         _common.write_json(a.json, result)
     return result
