@@ -102,7 +102,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["adapt", "background", "noise_level", "greyness", "soft_threshold", "edge_spread", "blur_sigma",
+__all__ = ["adapt", "background", "noise_level", "greyness", "soft_threshold", "edge_spread", "blur_sigma", "SPREAD_BAND", "SPREAD_CORE",
            "deblur", "wiener_taps", "fit_picture", "GREY_KEEP", "S0", "SPREAD_BIAS", "SIGMA_LOW", "SIGMA_HIGH", "PSF_RADIUS", "WIENER_RADIUS",
            "WIENER_FREQS", "WIENER_LAMBDA", "WIENER_NOISE",
            "EDGE_EPS", "GREY_LOW", "GREY_HIGH", "OUTLIER", "MAX_BACKGROUND", "MAD_TO_SIGMA",
@@ -119,6 +119,8 @@ GRAD_FLOOR = 1e-12  # inside the gradient's square root: differentiable where th
 # the edge spread of the drawn families' blurred retinas over the blur's true spread (corners and
 # curved outlines widen it: 1.25 at a blur of 1 square, docs/measurements.md)
 SPREAD_BIAS = 1.25
+SPREAD_BAND, SPREAD_CORE = 3, 0.1  # the edge spread is read within this many squares of the objects,
+# squares at least half as dark as the darkest and at least this dark (``edge_spread``)
 SIGMA_LOW, SIGMA_HIGH = 0.35, 0.45  # blur (squares) below which the optics are taken as exact, and full
 PSF_RADIUS = 3  # the modelled point spread's half-width (squares): a sampled Gaussian of 7 taps
 WIENER_RADIUS, WIENER_FREQS = 5, 64  # the inverse filter's half-width (squares); frequencies it is designed on
@@ -246,17 +248,25 @@ def soft_threshold(y, tau, xp=jnp):
 
 def edge_spread(y, xp=jnp):
     """``s [*lanes]``: how far the edges of ``y [H, W, *lanes]`` spread, in squares,
-    ``sqrt(pi) sum y (1 - y) / sum |grad y|`` (central differences, the sheet's edge squares repeated).
+    ``sqrt(pi) sum y (1 - y) / sum |grad y|`` (central differences, the sheet's edge squares repeated)
+    over the objects' neighbourhood: the squares within ``SPREAD_BAND`` of one at least half as dark as
+    the darkest and at least ``SPREAD_CORE`` (a bare table has no edges: 0).
 
     For a straight edge of unit contrast blurred to ``Phi(x / s)`` the line integral of ``y (1 - y)``
     across it is ``s / sqrt(pi)`` and that of ``|grad y|`` is 1, so the ratio is ``s`` whatever the
-    edges' length; an exact retina's edge is one square's box, ``s`` about ``S0``."""
+    edges' length; an exact retina's edge is one square's box, ``s`` about ``S0``. The neighbourhood
+    keeps the table's residual noise out of both sums: over the whole sheet, sensor noise alone read as a
+    blur of 0.3-0.55 squares (noise 0.03-0.1 a square: the Wiener filter then sharpened a sharp
+    retina, and small_blob lost more commands at noise 0.03 than at 0.1), within it 0.1-0.2, while a
+    real blur reads as before (docs/measurements.md)."""
+    core = (y >= xp.maximum(0.5 * xp.max(y, axis=(0, 1)), SPREAD_CORE)).astype(y.dtype)
+    near = _filter(xp, core, SPREAD_BAND, xp.maximum, "edge")
     p = _pad(xp, y, 1, mode="edge")
     h, w = y.shape[:2]
     gx = (p[1:h + 1, 2:w + 2] - p[1:h + 1, 0:w]) / 2
     gy = (p[2:h + 2, 1:w + 1] - p[0:h, 1:w + 1]) / 2
-    g = xp.sqrt(gx * gx + gy * gy + GRAD_FLOOR)
-    return SQRT_PI * xp.sum(y * (1 - y), axis=(0, 1)) / xp.maximum(xp.sum(g - math.sqrt(GRAD_FLOOR), axis=(0, 1)), 1e-6)
+    g = xp.sqrt(gx * gx + gy * gy + GRAD_FLOOR) - math.sqrt(GRAD_FLOOR)
+    return SQRT_PI * xp.sum(near * y * (1 - y), axis=(0, 1)) / xp.maximum(xp.sum(near * g, axis=(0, 1)), 1e-6)
 
 
 def blur_sigma(y, xp=jnp):
