@@ -38,9 +38,10 @@ on one retina ``[H, W, *lanes]`` (trailing lane axes are independent retinas):
      as object. A retina's centre-surround fields are matched to its own eye's optics and undo part
      of their blur, as a Wiener filter set by the signal-to-noise ratio would (Srinivasan, Laughlin &
      Dubs 1982, Proc. R. Soc. B 216:427; Atick & Redlich 1992, Neural Comput. 4:196). Here the point
-     spread is read from the edges themselves (``edge_spread``: a straight Gaussian-blurred edge of
-     unit contrast has ``sqrt(pi) int y (1 - y) = sigma int |grad y|``; ``blur_sigma``) and, where it
-     exceeds ``SIGMA_LOW`` squares, undone by that filter (Wiener 1949; Helstrom 1967, JOSA 57:297),
+     spread is read from the edges themselves, within ``SPREAD_BAND`` squares of the objects so that
+     the table's residual noise does not read as blur (``edge_spread``: a straight Gaussian-blurred
+     edge of unit contrast has ``sqrt(pi) int y (1 - y) = sigma int |grad y|``; ``blur_sigma``) and,
+     where it exceeds ``SIGMA_LOW`` squares, undone by that filter (Wiener 1949; Helstrom 1967, JOSA 57:297),
      along rows and then columns: ``W(w) = G(w) / (G(w)^2 + lambda)``, ``G`` the sampled Gaussian's
      frequency response, ``lambda = WIENER_LAMBDA + WIENER_NOISE sigma^2`` (the noise ``sigma`` of
      step 3: a noisier retina is sharpened less), as a ``2 WIENER_RADIUS + 1``-tap filter of unit sum,
