@@ -34,9 +34,10 @@ def _adapt_jax(retinas, config=CONFIG):
     return np.asarray(f(jnp.asarray(retinas), config))
 
 
-def _oracle(r, config=CONFIG, picture=False):
+def _oracle(r, config=CONFIG, picture=False, blur_only=False):
     """The module docstring's model written directly with sliding windows and ``np.median`` (float64);
-    with ``picture``, the fit's picture instead of the adapted retina."""
+    with ``picture``, the fit's picture instead of the adapted retina; with ``blur_only``, the point
+    spread it reads (squares, 0 below the gate)."""
     def win(x, rad, fn, mode="odd"):  # separable: rows, then columns, continued by odd reflection or edge
         for axis in (0, 1):
             pad = [(rad, rad) if a == axis else (0, 0) for a in (0, 1)]
@@ -70,6 +71,8 @@ def _oracle(r, config=CONFIG, picture=False):
     spread = math.sqrt(math.pi) * (near * y * (1 - y)).sum() / max((near * np.hypot(gx, gy)).sum(), 1e-6)
     blur = math.sqrt(max(spread ** 2 - 1 / 12, 0)) / A.SPREAD_BIAS
     blur *= np.clip((blur - A.SIGMA_LOW) / (A.SIGMA_HIGH - A.SIGMA_LOW), 0, 1)
+    if blur_only:
+        return blur
     if blur > 0:  # the Wiener filter of that point spread, designed by the FFT, applied by ndimage
         psf = np.exp(-0.5 * (np.arange(-A.PSF_RADIUS, A.PSF_RADIUS + 1) / blur) ** 2)
         G = np.fft.fft(np.roll(np.pad(psf / psf.sum(), (0, A.WIENER_FREQS - psf.size)), -A.PSF_RADIUS)).real
@@ -144,6 +147,18 @@ def test_unbatched_equals_lanes():
     x = _camera(_clean(1)[:6], seed=4, noise=0.05, table=0.2)
     one = np.stack([np.asarray(jax.jit(A.adapt)(jnp.asarray(r), CONFIG)) for r in x])
     np.testing.assert_allclose(one, _adapt_jax(x), atol=1e-6)
+
+
+def test_noise_alone_is_not_read_as_blur():
+    """Sensor noise on a sharp retina is not defocus: the stage reads no blur there (so the Wiener
+    filter does not sharpen a sharp retina), and it still reads a real blur of one square. Over the
+    whole sheet the table's residual noise read as 0.3-0.55 squares of blur (``edge_spread``)."""
+    clean = _clean(2)
+    for level in (0.03, 0.05, 0.1):
+        read = [_oracle(r, blur_only=True) for r in _camera(clean, seed=7, noise=level)]
+        assert np.mean(np.asarray(read) == 0) >= 0.95, (level, np.round(read, 2))
+    read = np.asarray([_oracle(r, blur_only=True) for r in _camera(clean, blur=1.0)])
+    assert np.mean(np.abs(read - 1.0) < 0.3) >= 0.9, np.round(read, 2)
 
 
 def test_grey_table_and_gradient_are_removed():
