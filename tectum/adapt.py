@@ -41,8 +41,8 @@ on one retina ``[H, W, *lanes]`` (trailing lane axes are independent retinas):
      spread is read from the edges themselves, within ``SPREAD_BAND`` squares of the objects so that
      the table's residual noise does not read as blur (``edge_spread``: a straight Gaussian-blurred
      edge of unit contrast has ``sqrt(pi) int y (1 - y) = sigma int |grad y|``; ``blur_sigma``) and,
-     where it exceeds ``SIGMA_LOW`` squares, undone by that filter (Wiener 1949; Helstrom 1967, JOSA 57:297),
-     along rows and then columns: ``W(w) = G(w) / (G(w)^2 + lambda)``, ``G`` the sampled Gaussian's
+     where it exceeds ``SIGMA_LOW`` squares, undone by that filter (Wiener 1949; Helstrom 1967, JOSA
+     57:297), along rows and then columns: ``W(w) = G(w) / (G(w)^2 + lambda)``, ``G`` the sampled Gaussian's
      frequency response, ``lambda = WIENER_LAMBDA + WIENER_NOISE sigma^2`` (the noise ``sigma`` of
      step 3: a noisier retina is sharpened less), as a ``2 WIENER_RADIUS + 1``-tap filter of unit sum,
      then clipped to [0, 1] (``deblur``). Tried before it (docs/measurements.md): a sharpening curve
@@ -103,11 +103,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["adapt", "background", "noise_level", "greyness", "soft_threshold", "edge_spread", "blur_sigma", "SPREAD_BAND", "SPREAD_CORE",
-           "deblur", "wiener_taps", "fit_picture", "GREY_KEEP", "S0", "SPREAD_BIAS", "SIGMA_LOW", "SIGMA_HIGH", "PSF_RADIUS", "WIENER_RADIUS",
-           "WIENER_FREQS", "WIENER_LAMBDA", "WIENER_NOISE",
-           "EDGE_EPS", "GREY_LOW", "GREY_HIGH", "OUTLIER", "MAX_BACKGROUND", "MAD_TO_SIGMA",
-           "MEDIAN_RANGE", "MEDIAN_STEPS"]
+__all__ = ["adapt", "background", "noise_level", "greyness", "soft_threshold", "edge_spread",
+           "blur_sigma", "deblur", "wiener_taps", "fit_picture", "GREY_KEEP", "S0", "SPREAD_BIAS",
+           "SPREAD_BAND", "SPREAD_CORE", "SIGMA_LOW", "SIGMA_HIGH", "PSF_RADIUS", "WIENER_RADIUS",
+           "WIENER_FREQS", "WIENER_LAMBDA", "WIENER_NOISE", "EDGE_EPS", "GREY_LOW", "GREY_HIGH",
+           "OUTLIER", "MAX_BACKGROUND", "MAD_TO_SIGMA", "MEDIAN_RANGE", "MEDIAN_STEPS"]
 
 EDGE_EPS = 0.02  # contrast below this is bright (table); above 1 - EDGE_EPS, full object
 GREY_LOW, GREY_HIGH = 0.1, 0.2  # greyness G at which the soft threshold starts, and is full
@@ -256,10 +256,10 @@ def edge_spread(y, xp=jnp):
     For a straight edge of unit contrast blurred to ``Phi(x / s)`` the line integral of ``y (1 - y)``
     across it is ``s / sqrt(pi)`` and that of ``|grad y|`` is 1, so the ratio is ``s`` whatever the
     edges' length; an exact retina's edge is one square's box, ``s`` about ``S0``. The neighbourhood
-    keeps the table's residual noise out of both sums: over the whole sheet, sensor noise alone read as a
-    blur of 0.3-0.55 squares (noise 0.03-0.1 a square: the Wiener filter then sharpened a sharp
-    retina, and small_blob lost more commands at noise 0.03 than at 0.1), within it 0.1-0.2, while a
-    real blur reads as before (docs/measurements.md)."""
+    keeps the table's residual noise out of both sums: over the whole sheet, sensor noise alone read
+    as a blur of 0.3-0.55 squares (noise 0.03-0.1 a square: the Wiener filter then sharpened a sharp
+    retina, and small_blob lost more commands at noise 0.03 than at 0.1), within it 0.1-0.2, while
+    a real blur reads as before (docs/measurements.md)."""
     core = (y >= xp.maximum(0.5 * xp.max(y, axis=(0, 1)), SPREAD_CORE)).astype(y.dtype)
     near = _filter(xp, core, SPREAD_BAND, xp.maximum, "edge")
     p = _pad(xp, y, 1, mode="edge")

@@ -67,7 +67,8 @@ def _oracle(r, config=CONFIG, picture=False, blur_only=False):
     if tau > 0:  # OFF and ON ends: the table to 0, a black interior to 1
         y = 1 - soft(1 - soft(y, tau), tau)
     gx, gy = (ndimage.correlate1d(y, [-0.5, 0, 0.5], axis=a, mode="nearest") for a in (1, 0))
-    near = ndimage.maximum_filter((y >= max(0.5 * y.max(), A.SPREAD_CORE)).astype(float), size=2 * A.SPREAD_BAND + 1, mode="nearest")
+    core = (y >= max(0.5 * y.max(), A.SPREAD_CORE)).astype(float)  # the objects, and the band around them
+    near = ndimage.maximum_filter(core, size=2 * A.SPREAD_BAND + 1, mode="nearest")
     spread = math.sqrt(math.pi) * (near * y * (1 - y)).sum() / max((near * np.hypot(gx, gy)).sum(), 1e-6)
     blur = math.sqrt(max(spread ** 2 - 1 / 12, 0)) / A.SPREAD_BIAS
     blur *= np.clip((blur - A.SIGMA_LOW) / (A.SIGMA_HIGH - A.SIGMA_LOW), 0, 1)

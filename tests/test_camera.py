@@ -17,8 +17,8 @@ camera = pytest.importorskip("tectum.sim.camera")
 def _no_cache_writes():
     """No persistent-cache writes from this module: XLA's serialisation of the height reflex's program
     crashed an xdist worker here in 3 of 8 clean-clone runs of the suite over two sessions (a
-    segmentation fault or an abort in ``put_executable_and_time`` -> ``serialize``). These programs compile in
-    seconds, and the MJX ones elsewhere keep the cache. JAX reads the threshold at each write
+    segmentation fault or an abort in ``put_executable_and_time`` -> ``serialize``). These programs
+    compile in seconds, and the MJX ones elsewhere keep the cache. JAX reads the threshold at each write
     (``jax_enable_compilation_cache`` is read once, when the cache starts)."""
     old = jax.config.jax_persistent_cache_min_compile_time_secs
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1e9)
