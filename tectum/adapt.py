@@ -33,22 +33,22 @@ on one retina ``[H, W, *lanes]`` (trailing lane axes are independent retinas):
      Gaussian's standard deviation). Before it, a square darker (lighter) than all eight neighbours by
      more than ``OUTLIER`` takes their maximum (minimum): a small centre field against its immediate
      surround, which removes dead and stuck pixels and salt-and-pepper noise.
-  4. The eye's optics undone. Defocus spreads an edge over ``2 sigma_b`` squares and fills a narrow
-     gap between an object and a finger's place with grey, which the hand's footprint check reads
-     as object. A retina's centre-surround fields are matched to its own eye's optics and undo part
-     of their blur, as a Wiener filter set by the signal-to-noise ratio would (Srinivasan, Laughlin &
-     Dubs 1982, Proc. R. Soc. B 216:427; Atick & Redlich 1992, Neural Comput. 4:196). Here the point
-     spread is read from the edges themselves, within ``SPREAD_BAND`` squares of the objects so that
-     the table's residual noise does not read as blur (``edge_spread``: a straight Gaussian-blurred
-     edge of unit contrast has ``sqrt(pi) int y (1 - y) = sigma int |grad y|``; ``blur_sigma``) and,
-     where it exceeds ``SIGMA_LOW`` squares, undone by that filter (Wiener 1949; Helstrom 1967, JOSA
-     57:297), along rows and then columns: ``W(w) = G(w) / (G(w)^2 + lambda)``, ``G`` the sampled Gaussian's
-     frequency response, ``lambda = WIENER_LAMBDA + WIENER_NOISE sigma^2`` (the noise ``sigma`` of
-     step 3: a noisier retina is sharpened less), as a ``2 WIENER_RADIUS + 1``-tap filter of unit sum,
-     then clipped to [0, 1] (``deblur``). Tried before it (docs/measurements.md): a sharpening curve
-     on each square alone (``Phi(k Phi^-1 y)``, exact for straight edges), which restored less; 30
-     steps of Richardson-Lucy, as robust on the drawn families (better under noise alone) and less on
-     the real objects at a blur of one square, at 30 times the filter's cost.
+  4. The eye's optics undone. Defocus spreads an edge over ``2 sigma_b`` squares and fills a narrow gap
+     between an object and a finger's place with grey, which the hand's footprint check reads as object.
+     A retina's centre-surround fields are matched to its own eye's optics and undo part of their blur,
+     as a Wiener filter set by the signal-to-noise ratio would (Srinivasan, Laughlin & Dubs 1982, Proc.
+     R. Soc. B 216:427; Atick & Redlich 1992, Neural Comput. 4:196). Here the point spread is read from
+     the edges themselves, within ``SPREAD_BAND`` squares of the objects so that the table's residual
+     noise does not read as blur (``edge_spread``: a straight Gaussian-blurred edge of unit contrast has
+     ``sqrt(pi) int y (1 - y) = sigma int |grad y|``; ``blur_sigma``) and, where it exceeds
+     ``SIGMA_LOW`` squares, undone by that filter (Wiener 1949; Helstrom 1967, JOSA 57:297), along rows
+     and then columns: ``W(w) = G(w) / (G(w)^2 + lambda)``, ``G`` the sampled Gaussian's frequency
+     response, ``lambda = WIENER_LAMBDA + WIENER_NOISE sigma^2`` (the noise ``sigma`` of step 3: a
+     noisier retina is sharpened less), as a ``2 WIENER_RADIUS + 1``-tap filter of unit sum, then
+     clipped to [0, 1] (``deblur``). Tried before it (docs/measurements.md): a sharpening curve on each
+     square alone (``Phi(k Phi^-1 y)``, exact for straight edges), which restored less; 30 steps of
+     Richardson-Lucy, as robust on the drawn families (better under noise alone) and less on the real
+     objects at a blur of one square, at 30 times the filter's cost.
   5. Grey beyond the edges that is left (shadows, haze): a last soft threshold
      ``grey_threshold * ramp(G)``, ``G`` the share of the dark squares that are grey
      (``EDGE_EPS < y < 1 - EDGE_EPS``) with no bright square among their eight neighbours (on the

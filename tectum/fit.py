@@ -486,14 +486,14 @@ def choose(averaged, best, others, retina, config, seen=None, test=None, noise=N
     strongest first (``regional``); ``retina``, ``seen``: ``[H, W, *lanes]`` (at most one lane axis);
     ``noise``: ``[*lanes]``, the adaptation's sensor-noise estimate (default 0: ``poses``).
 
-    The candidates are one ``lax.scan`` over groups of ``GROUP`` (the fit traced once for the
-    averaged command and once a tier, not once a candidate); a group is fitted only where some lane
-    still lacks a clean full-hand pose (a ``lax.cond`` on the whole pass of lanes: on the drawn
-    families the averaged command almost always gives one, and the pass skips the rest; under ``vmap`` both branches run, with the same result), on
-    the needed fits alone where they are at most a tier's count (``TIERS``, by backend), and read in
-    the candidates' order, so that the answer is the one of fitting them one by one; the regional
-    commands are computed likewise only where a lane still needs them. One retina (no lane axis) is
-    one lane.
+    The candidates are one ``lax.scan`` over groups of ``GROUP`` (the fit traced once for the averaged
+    command and once a tier, not once a candidate); a group is fitted only where some lane still lacks a
+    clean full-hand pose (a ``lax.cond`` on the whole pass of lanes: on the drawn families the averaged
+    command almost always gives one, and the pass skips the rest; under ``vmap`` both branches run, with
+    the same result), on the needed fits alone where they are at most a tier's count (``TIERS``, by
+    backend), and read in the candidates' order, so that the answer is the one of fitting them one by
+    one; the regional commands are computed likewise only where a lane still needs them. One retina (no
+    lane axis) is one lane.
 
     With ``config.fit`` off, or with a ``test`` of its own (the height reflex's), the bare command meets
     the footprint veto instead: the averaged command if ``test`` (default ``tectum.hand.clear``) passes
