@@ -36,10 +36,13 @@ true picture, not the one the reflex saw: its true polygons, ``sound_on_scenes``
 true shape), ``tectum.hand.sound`` on the clean retina's squares beside it as ``soundness_retina``,
 ``success`` of the command's native MuJoCo trial on the true scene (the adapted reflex's;
 ``--raw-trials`` the raw one's too, ``--no-trials`` none), and each rate's paired difference from the same config on the clean retina with its standard error (``*_delta_points``,
-``*_delta_se_points``); ``summary`` pools the drawn families and gives each real split alone.
+``*_delta_se_points``); ``summary`` pools the drawn families and gives each real split alone. A real
+object the simulated world cannot model (more pieces than a trial holds, or a sliver under what it
+resolves: as ``bench.real`` skips them) is judged for soundness but not tried: success is over the
+others (``n_trials``; ``not_tried`` names them with the reason).
 
-  python -m bench.success --sensors --no-trials --n 16 --json bench/results/sensors_families.json
-  python -m bench.success --sensors --no-trials --families urdf_train --n 128 --json bench/results/sensors_urdf_train.json
+  python -m bench.success --sensors --n 16 --json bench/results/sensors_families.json
+  python -m bench.success --sensors --families urdf_train --n 128 --json bench/results/sensors_urdf_train.json
 
 Compute per grasp (``bench.baselines.compute``): FLOPs from XLA's cost analysis of the one-scene
 program, and wall time per grasp measured here (commands computed in fixed chunks of ``--chunk``
@@ -178,16 +181,29 @@ def _sensor_sweep(families, a, rcfg, tcfg):
             keys = [key for key in flags if key[2] in tried]
             sel = [cmds[i] for i, key in enumerate(flags) if key[2] in tried]
             prog.update(0, f"{fam}: {len(sel) * n} native trials")
+            # the objects the simulated world can model (as bench.real): a silhouette in more pieces than
+            # a trial holds, or a sliver under what it resolves, is not tried (its trial would refuse it);
+            # success is over the others, named with the reason in the JSON
+            why = [""] * n if fam not in REAL else [
+                f"{len(o.polygons)} separate pieces" if len(o.polygons) > tcfg.max_objects else real._unresolved_piece(o)
+                for o in objs]
+            tried_at = np.flatnonzero([not w for w in why])
+            m = len(tried_at)
+            sel = [jax.tree_util.tree_map(lambda v: np.asarray(v)[tried_at], c) for c in sel]
             allc = GraspCommand(*(np.concatenate([getattr(c, k) for c in sel]) for k in GraspCommand._fields))
             if fam in REAL:
-                res = real.trials(objs * len(sel), real.command_rows(allc), allc.valid, tcfg)["success"]
+                res = real.trials([objs[i] for i in tried_at] * len(sel), real.command_rows(allc), allc.valid,
+                                  tcfg)["success"]
             else:
                 res = _trials.run([sc.polygons for sc in scenes] * len(sel), allc, tcfg, engine="native",
                                   workers=a.workers).success
             for k, key in enumerate(keys):
-                flags[key]["success"] = np.asarray(res[k * n:(k + 1) * n], bool)
+                flags[key]["success"] = np.asarray(res[k * m:(k + 1) * m], bool)
             prog.update(1)
         out = {"n": n}
+        if trials:
+            out["n_trials"] = m
+            out["not_tried"] = [{"name": objs[i].name, "reason": w} for i, w in enumerate(why) if w]
         for (model, level, name), f in flags.items():
             base = flags[("clean", None, name)]
             cell = {}
@@ -196,7 +212,7 @@ def _sensor_sweep(families, a, rcfg, tcfg):
                 if k != "valid":
                     d = v.astype(float) - base[k].astype(float)
                     cell[k + "_delta_points"] = 100 * float(d.mean())
-                    cell[k + "_delta_se_points"] = 100 * float(d.std(ddof=1) / math.sqrt(n)) if n > 1 else None
+                    cell[k + "_delta_se_points"] = 100 * float(d.std(ddof=1) / math.sqrt(len(d))) if len(d) > 1 else None
             slot = out.setdefault(model, {}) if model != "clean" else out
             (slot.setdefault(str(level), {}) if model != "clean" else slot.setdefault("clean", {}))[name] = cell
         result["families"][fam] = out

@@ -204,3 +204,37 @@ def test_fit_before_runs_both_trees_and_removes_its_worktree():
     assert all(v["2"] > 0 for v in r["per_scene_s"].values())
     assert r["ratio"]["2"] > 0 and r["bound"] == 1.5
     assert trees() == had
+
+
+@pytest.mark.slow
+def test_sensor_sweep_judges_an_object_the_trials_cannot_model_but_does_not_try_it(tmp_path, monkeypatch):
+    """``bench.success --sensors`` on a real split whose third object carries a sliver under what the
+    simulated world resolves: every object is judged for soundness, the sliver's object is not tried
+    (its trial would refuse the whole batch, as it did on urdf_train's 128), and the JSON names it."""
+    import shapely
+
+    from bench import success
+    from tectum import rasterise
+    from tectum.sim import objects as so
+
+    def obj(name, rings):
+        shape = shapely.unary_union([shapely.Polygon(r) for r in rings])
+        return so.RealObject(name=name, split="urdf_train", polygons=[np.asarray(r, float) for r in rings], holes=[],
+                             shape=shape, retina=np.asarray(rasterise([np.asarray(r, float) for r in rings], (50, 50))),
+                             height=3.0, mass=0.1, pose_probability=1.0, yaw=0.0, offset=np.zeros(2), cell=1.0,
+                             scale=1.0)
+
+    box = lambda x0, y0, w, h: [[x0, y0], [x0 + w, y0], [x0 + w, y0 + h], [x0, y0 + h]]
+    sliver = [[34.0, 24.0], [34.05, 24.0], [34.05, 24.8], [34.0, 24.8]]
+    objs = [obj("a", [box(23, 20, 3, 10)]), obj("b", [box(20, 23, 10, 3.5)]), obj("c", [box(23, 20, 3, 10), sliver])]
+    monkeypatch.setattr(so, "load", lambda split, n, seed=0: objs[:n])
+    out = tmp_path / "sensors.json"
+    success.main(["--sensors", "--families", "urdf_train", "--n", "3", "--no-raw", "--json", str(out), "--workers", "1"])
+    r = json.loads(out.read_text())["families"]["urdf_train"]
+    assert r["n"] == 3 and r["n_trials"] == 2
+    assert [t["name"] for t in r["not_tried"]] == ["c"] and "resolve" in r["not_tried"][0]["reason"]
+    clean = r["clean"]["adapted"]
+    assert clean["soundness"] in (0.0, 1 / 3, 2 / 3, 1.0)  # over all three objects
+    assert clean["success"] in (0.0, 0.5, 1.0)  # over the two tried
+    assert all("success" in cell["adapted"] for levels in (v for k, v in r.items() if k not in ("n", "n_trials", "not_tried", "clean"))
+               for cell in levels.values())
