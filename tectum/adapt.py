@@ -16,7 +16,9 @@ on one retina ``[H, W, *lanes]`` (trailing lane axes are independent retinas):
      taken, then its minimum over the surround window and the maximum of that again (a morphological
      opening, the "rolling ball" background estimate of Sternberg 1983, IEEE Computer 16:22). An object
      narrower than the window leaves no trace in ``b``; a linear light gradient passes through exactly,
-     up to the retina's edges (``background``).
+     up to the retina's edges (``background``). The opening is a lower envelope, so where the sensor's
+     noise is not clipped (a grey table) it is raised by the noise's share to the table's mean
+     (``table_level``).
   2. Light adaptation: Weber contrast against the surround. In light ``L = 1 - darkness`` the table
      shines ``1 - b`` and a square ``1 - r``; their Weber contrast ``(L_table - L) / L_table`` is,
      in darkness,
@@ -103,16 +105,22 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["adapt", "background", "noise_level", "greyness", "soft_threshold", "edge_spread",
+__all__ = ["adapt", "background", "table_level", "noise_level", "greyness", "soft_threshold", "edge_spread",
            "blur_sigma", "deblur", "wiener_taps", "fit_picture", "GREY_KEEP", "S0", "SPREAD_BIAS",
            "SPREAD_BAND", "SPREAD_CORE", "SIGMA_LOW", "SIGMA_HIGH", "PSF_RADIUS", "WIENER_RADIUS",
            "WIENER_FREQS", "WIENER_LAMBDA", "WIENER_NOISE", "EDGE_EPS", "GREY_LOW", "GREY_HIGH",
-           "OUTLIER", "MAX_BACKGROUND", "MAD_TO_SIGMA", "MEDIAN_RANGE", "MEDIAN_STEPS"]
+           "OUTLIER", "MAX_BACKGROUND", "TABLE_BIAS", "TABLE_FLOOR_LOW", "TABLE_FLOOR_HIGH", "MAD_TO_SIGMA",
+           "MEDIAN_RANGE", "MEDIAN_STEPS"]
 
 EDGE_EPS = 0.02  # contrast below this is bright (table); above 1 - EDGE_EPS, full object
 GREY_LOW, GREY_HIGH = 0.1, 0.2  # greyness G at which the soft threshold starts, and is full
 OUTLIER = 0.25  # a square beyond its eight neighbours' range by more than this is pulled back
 MAX_BACKGROUND = 0.95  # the table level is capped here: no Weber gain beyond 20
+# The opening's depth under a noisy grey table's mean, in noise deviations (``table_level``): flat
+# tables of 0.1-0.5 at noise 0.02-0.1 a square, 16 retinas each, read 0.88-0.92 where the sensor does
+# not clip (0.71 at a table of 0.1 under noise 0.1, partly clipped; docs/measurements.md)
+TABLE_BIAS = 0.9
+TABLE_FLOOR_LOW, TABLE_FLOOR_HIGH = 0.1, 0.6  # the raise's gate, in noise deviations of table level
 MEDIAN_RANGE, MEDIAN_STEPS = 0.4, 9  # bisection for the noise median: range, steps (to 8e-4)
 S0 = math.sqrt(1.0 / 12.0)  # an exact retina's edge spread: one square's box (its standard deviation)
 SQRT_PI = math.sqrt(math.pi)
@@ -211,6 +219,26 @@ def background(retina, surround: int, xp=jnp):
     moves it back)."""
     b = _filter(xp, _filter(xp, _mean3(xp, retina), surround, xp.minimum, "edge"), surround, xp.maximum, "linear")
     return xp.clip(b, 0.0, MAX_BACKGROUND)
+
+
+def table_level(retina, b, xp=jnp):
+    """The table level ``[H, W, *lanes]``: ``background``'s opening ``b`` raised by the noise's share.
+
+    The opening is a lower envelope: on a table whose noise the sensor does not clip (a grey one) it
+    lies ``TABLE_BIAS`` noise deviations under the table's mean, so every square read against it is
+    darker by that much (at noise 0.05 on a table of 0.15, +0.025 on the edge squares, which the fit
+    reads as object under the fingers: rgb_train declined three times as many objects as on a white
+    table; docs/measurements.md). The noise is ``sigma0 (1 - b)``, ``sigma0`` the noise estimate of
+    the Weber contrast against ``b`` (``noise_level``). Where the table lies at the sensor's floor
+    (a white table: its noise clipped at 0, and the opening is its level) there is no bias: the raise
+    is off where ``b``, or its mean over the sheet, is under ``TABLE_FLOOR_LOW`` noise deviations, and
+    full from ``TABLE_FLOOR_HIGH`` (the mean keeps a white table's own opening, which the window's
+    linear continuation lifts to half a deviation near the retina's edges). ``b`` itself where the retina reads no noise (an exact retina)."""
+    s0 = noise_level(xp.clip((retina - b) / (1.0 - b), 0.0, 1.0), xp)
+    ramp = lambda level: xp.clip((level / xp.where(s0 > 0, s0, 1.0) - TABLE_FLOOR_LOW)
+                                 / (TABLE_FLOOR_HIGH - TABLE_FLOOR_LOW), 0.0, 1.0)
+    gate = ramp(b) * ramp(xp.mean(b, axis=(0, 1)))
+    return xp.where(s0 > 0, xp.minimum(b + TABLE_BIAS * s0 * (1.0 - b) * gate, MAX_BACKGROUND), b)
 
 
 def noise_level(contrast, xp=jnp):
@@ -344,7 +372,7 @@ def adapt(retina, config, xp=jnp, with_outline: bool = False):
     if not config.adapt:
         return (retina, retina, xp.zeros_like(retina[0, 0])) if with_outline else retina
     fixed = jax.lax.stop_gradient if xp is jnp else (lambda v: v)
-    b = fixed(background(retina, config.surround, xp))
+    b = fixed(table_level(retina, background(retina, config.surround, xp), xp))
     y = xp.clip((retina - b) / (1.0 - b), 0.0, 1.0)
     lo, hi = (fixed(v) for v in _neighbours(xp, y))
     ramp = xp.clip((greyness(y, lo, xp) - GREY_LOW) / (GREY_HIGH - GREY_LOW), 0.0, 1.0)

@@ -52,6 +52,15 @@ def _oracle(r, config=CONFIG, picture=False, blur_only=False):
     r = r.astype(np.float64)
     b = win(win(win(r, 1, np.mean), config.surround, np.min, "edge"), config.surround, np.max)
     b = np.clip(b, 0, A.MAX_BACKGROUND)
+    # the opening raised by the noise's share where the table lies above the sensor's floor (the
+    # stage's bisected median goes on, as for the noise below)
+    y0 = np.clip((r - b) / (1 - b), 0, 1)
+    s0 = float(A.noise_level(y0, xp=np))
+    assert abs(A.MAD_TO_SIGMA * np.median(np.abs(y0 - win(y0, 1, np.mean))) - s0) <= A.MAD_TO_SIGMA * MEDIAN_BRACKET
+    if s0 > 0:
+        ramp = lambda v: np.clip((v / s0 - A.TABLE_FLOOR_LOW) / (A.TABLE_FLOOR_HIGH - A.TABLE_FLOOR_LOW), 0, 1)
+        gate = ramp(b) * ramp(b.mean())
+        b = np.minimum(b + A.TABLE_BIAS * s0 * (1 - b) * gate, A.MAX_BACKGROUND)
     y = np.clip((r - b) / (1 - b), 0, 1)
     lo, hi = ring(y, np.min), ring(y, np.max)
     dark = y > A.EDGE_EPS
@@ -173,6 +182,24 @@ def test_grey_table_and_gradient_are_removed():
     np.testing.assert_allclose(_adapt_jax(_camera(empty, gradient=0.3)), empty, atol=1e-5)
     err = np.abs(_adapt_jax(_camera(clean, gradient=0.3)) - clean)
     assert err.mean() < 2e-3 and np.mean(err.max(axis=(1, 2)) < 0.05) >= 0.8, err.max(axis=(1, 2))
+
+
+@pytest.mark.parametrize("table", [0.15, 0.3])
+def test_the_table_level_is_the_noisy_grey_tables_mean(table):
+    """On a grey table the sensor does not clip the noise, and the opening (a lower envelope) lies
+    about 0.8 noise deviations under the table: ``table_level`` puts it back at the table's mean, so
+    that squares are not read darker than they are; on a white table (noise clipped at 0) it is the
+    opening itself, bitwise."""
+    empty = np.zeros((8, 50, 50), np.float32)
+    for noise in (0.05, 0.1):
+        r = jnp.asarray(np.moveaxis(_camera(empty, seed=4, noise=noise, table=table), 0, -1))
+        opening = A.background(r, CONFIG.surround)
+        level = np.asarray(A.table_level(r, opening))
+        assert float(np.mean(opening)) < table - 0.6 * noise  # the bias this corrects
+        assert abs(float(np.mean(level)) - table) < 0.15 * noise, (noise, float(np.mean(level)))
+        white = jnp.asarray(np.moveaxis(_camera(empty, seed=4, noise=noise), 0, -1))
+        np.testing.assert_array_equal(A.table_level(white, A.background(white, CONFIG.surround)),
+                                      A.background(white, CONFIG.surround))
 
 
 def test_dead_pixels_and_noise_on_an_empty_table_vanish():
