@@ -233,7 +233,8 @@ def table_level(retina, b, xp=jnp):
     (a white table: its noise clipped at 0, and the opening is its level) there is no bias: the raise
     is off where ``b``, or its mean over the sheet, is under ``TABLE_FLOOR_LOW`` noise deviations, and
     full from ``TABLE_FLOOR_HIGH`` (the mean keeps a white table's own opening, which the window's
-    linear continuation lifts to half a deviation near the retina's edges). ``b`` itself where the retina reads no noise (an exact retina)."""
+    linear continuation lifts to half a deviation near the retina's edges). ``b`` itself where the
+    retina reads no noise (an exact retina)."""
     s0 = noise_level(xp.clip((retina - b) / (1.0 - b), 0.0, 1.0), xp)
     ramp = lambda level: xp.clip((level / xp.where(s0 > 0, s0, 1.0) - TABLE_FLOOR_LOW)
                                  / (TABLE_FLOOR_HIGH - TABLE_FLOOR_LOW), 0.0, 1.0)

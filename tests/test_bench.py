@@ -236,5 +236,5 @@ def test_sensor_sweep_judges_an_object_the_trials_cannot_model_but_does_not_try_
     clean = r["clean"]["adapted"]
     assert clean["soundness"] in (0.0, 1 / 3, 2 / 3, 1.0)  # over all three objects
     assert clean["success"] in (0.0, 0.5, 1.0)  # over the two tried
-    assert all("success" in cell["adapted"] for levels in (v for k, v in r.items() if k not in ("n", "n_trials", "not_tried", "clean"))
-               for cell in levels.values())
+    perturbed = (v for k, v in r.items() if k not in ("n", "n_trials", "not_tried", "clean"))
+    assert all("success" in cell["adapted"] for levels in perturbed for cell in levels.values())
