@@ -121,9 +121,13 @@ def _held_part(obj, command, rcfg):
             "held_from": float(s_.min()), "held_to": float(s_.max())}
 
 
-def _unresolved_piece(obj):
-    """Why the trials cannot model ``obj`` (a piece of its silhouette thinner or smaller than the
-    simulated world resolves: ``sim.trials.MIN_OBJECT_SIZE`` / ``MIN_OBJECT_AREA``), or ``""``."""
+def untriable(obj, tcfg):
+    """Why the trials cannot model ``obj`` under ``tcfg`` (a ``TrialConfig``), or ``""``: its
+    silhouette in more pieces than a trial holds (each piece a body: ``max_objects``), or a piece
+    thinner or smaller than the simulated world resolves (``sim.trials.MIN_OBJECT_SIZE`` /
+    ``MIN_OBJECT_AREA``; the trials would refuse the whole batch)."""
+    if len(obj.polygons) > tcfg.max_objects:
+        return f"{len(obj.polygons)} separate pieces"
     for p in obj.polygons:
         span = np.ptp(np.asarray(p, float), 0)  # retina units: the trials' centimetres
         area = abs(polygon_area(np.asarray(p, float)))
@@ -585,12 +589,9 @@ def main(argv=None):
             except ValueError as e:  # does not fit the retina with the hand round it
                 result["skipped"].append({"name": names[i], "reason": str(e)})
                 continue
-            if len(obj.polygons) > tcfg.max_objects:  # a silhouette in pieces: each piece a body in the trials
-                result["skipped"].append({"name": names[i], "reason": f"{len(obj.polygons)} separate pieces"})
-                continue
-            small = _unresolved_piece(obj)
-            if small:  # a sliver the simulated world cannot model (its trials would refuse the object)
-                result["skipped"].append({"name": names[i], "reason": small})
+            why = untriable(obj, tcfg)
+            if why:  # in pieces, or a sliver the simulated world cannot model
+                result["skipped"].append({"name": names[i], "reason": why})
                 continue
             objs.append(obj)
         if objs:

@@ -184,9 +184,7 @@ def _sensor_sweep(families, a, rcfg, tcfg):
             # the objects the simulated world can model (as bench.real): a silhouette in more pieces than
             # a trial holds, or a sliver under what it resolves, is not tried (its trial would refuse it);
             # success is over the others, named with the reason in the JSON
-            why = [""] * n if fam not in REAL else [
-                f"{len(o.polygons)} separate pieces" if len(o.polygons) > tcfg.max_objects else real._unresolved_piece(o)
-                for o in objs]
+            why = [""] * n if fam not in REAL else [real.untriable(o, tcfg) for o in objs]
             tried_at = np.flatnonzero([not w for w in why])
             m = len(tried_at)
             sel = [jax.tree_util.tree_map(lambda v: np.asarray(v)[tried_at], c) for c in sel]

@@ -92,7 +92,9 @@ def test_objects_with_a_piece_the_trials_cannot_model_are_named():
 
     square = np.array([[20.0, 20.0], [26.0, 20.0], [26.0, 26.0], [20.0, 26.0]])
     sliver = np.array([[30.0, 20.0], [30.05, 20.0], [30.05, 20.8], [30.0, 20.8]])
-    assert real._unresolved_piece(SimpleNamespace(polygons=[square])) == ""
-    assert "under what the trials resolve" in real._unresolved_piece(SimpleNamespace(polygons=[square, sliver]))
+    assert real.untriable(SimpleNamespace(polygons=[square]), TrialConfig()) == ""
+    assert "under what the trials resolve" in real.untriable(SimpleNamespace(polygons=[square, sliver]), TrialConfig())
+    many = [square + [10.0 * k, 0.0] for k in range(TrialConfig().max_objects + 1)]
+    assert "separate pieces" in real.untriable(SimpleNamespace(polygons=many), TrialConfig())
     with pytest.raises(ValueError, match="resolves"):  # the trials' own check, which the skip mirrors
         grasp_trials([[square, sliver]], np.array([[10.0, 23.0, 0.0, 4.0]]), TrialConfig(), engine="native")
