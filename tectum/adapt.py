@@ -105,7 +105,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["adapt", "background", "table_level", "noise_level", "greyness", "soft_threshold", "edge_spread",
+__all__ = ["adapt", "background", "weber", "table_level", "noise_level", "greyness", "soft_threshold", "edge_spread",
            "blur_sigma", "deblur", "wiener_taps", "fit_picture", "GREY_KEEP", "S0", "SPREAD_BIAS",
            "SPREAD_BAND", "SPREAD_CORE", "SIGMA_LOW", "SIGMA_HIGH", "PSF_RADIUS", "WIENER_RADIUS",
            "WIENER_FREQS", "WIENER_LAMBDA", "WIENER_NOISE", "EDGE_EPS", "GREY_LOW", "GREY_HIGH",
@@ -221,6 +221,12 @@ def background(retina, surround: int, xp=jnp):
     return xp.clip(b, 0.0, MAX_BACKGROUND)
 
 
+def weber(retina, b, xp=jnp):
+    """Step 2's Weber contrast of ``retina`` against the table level ``b`` (both ``[H, W, *lanes]``),
+    in darkness: ``clip((r - b) / (1 - b), 0, 1)``."""
+    return xp.clip((retina - b) / (1.0 - b), 0.0, 1.0)
+
+
 def table_level(retina, b, xp=jnp):
     """The table level ``[H, W, *lanes]``: ``background``'s opening ``b`` raised by the noise's share.
 
@@ -235,7 +241,7 @@ def table_level(retina, b, xp=jnp):
     full from ``TABLE_FLOOR_HIGH`` (the mean keeps a white table's own opening, which the window's
     linear continuation lifts to half a deviation near the retina's edges). ``b`` itself where the
     retina reads no noise (an exact retina)."""
-    s0 = noise_level(xp.clip((retina - b) / (1.0 - b), 0.0, 1.0), xp)
+    s0 = noise_level(weber(retina, b, xp), xp)
     ramp = lambda level: xp.clip((level / xp.where(s0 > 0, s0, 1.0) - TABLE_FLOOR_LOW)
                                  / (TABLE_FLOOR_HIGH - TABLE_FLOOR_LOW), 0.0, 1.0)
     gate = ramp(b) * ramp(xp.mean(b, axis=(0, 1)))
@@ -374,7 +380,7 @@ def adapt(retina, config, xp=jnp, with_outline: bool = False):
         return (retina, retina, xp.zeros_like(retina[0, 0])) if with_outline else retina
     fixed = jax.lax.stop_gradient if xp is jnp else (lambda v: v)
     b = fixed(table_level(retina, background(retina, config.surround, xp), xp))
-    y = xp.clip((retina - b) / (1.0 - b), 0.0, 1.0)
+    y = weber(retina, b, xp)
     lo, hi = (fixed(v) for v in _neighbours(xp, y))
     ramp = xp.clip((greyness(y, lo, xp) - GREY_LOW) / (GREY_HIGH - GREY_LOW), 0.0, 1.0)
     y = xp.where(y > hi + OUTLIER, hi, xp.where(y < lo - OUTLIER, lo, y))
