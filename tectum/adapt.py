@@ -115,6 +115,10 @@ __all__ = ["adapt", "background", "weber", "table_level", "noise_level", "greyne
 EDGE_EPS = 0.02  # contrast below this is bright (table); above 1 - EDGE_EPS, full object
 GREY_LOW, GREY_HIGH = 0.1, 0.2  # greyness G at which the soft threshold starts, and is full
 OUTLIER = 0.25  # a square beyond its eight neighbours' range by more than this is pulled back
+# a sheet with at least STUCK_MIN squares beyond all eight neighbours by more than STUCK_JUMP has
+# stuck pixels (``outliers``): 1-22 a sheet at 0.5-1% stuck, none on 384 clean, noisy (0.1), blurred,
+# shadowed or grey-table retinas of the families and the real training splits (docs/measurements.md)
+STUCK_MIN, STUCK_JUMP = 2, 0.5
 MAX_BACKGROUND = 0.95  # the table level is capped here: no Weber gain beyond 20
 # The opening's depth under a noisy grey table's mean, in noise deviations (``table_level``): flat
 # tables of 0.1-0.5 at noise 0.02-0.1 a square, 16 retinas each, read 0.88-0.92 where the sensor does
@@ -198,15 +202,17 @@ def _mean3(xp, x):
 
 
 def _neighbours(xp, x):
-    """The minimum and maximum over each square's eight neighbours (itself excluded; the sheet
-    mirrored beyond its edges)."""
+    """``(lo, lo2, hi, hi2)``: the smallest, second smallest, largest and second largest of each
+    square's eight neighbours (itself excluded; the sheet mirrored beyond its edges)."""
     h, w = x.shape[:2]
     p = _pad(xp, x, 1, mode="mirror")
     ring = [p[1 + di:1 + di + h, 1 + dj:1 + dj + w] for di in (-1, 0, 1) for dj in (-1, 0, 1) if di or dj]
-    lo, hi = ring[0], ring[0]
-    for v in ring[1:]:
+    lo, hi = xp.minimum(ring[0], ring[1]), xp.maximum(ring[0], ring[1])
+    lo2, hi2 = hi, lo
+    for v in ring[2:]:
+        lo2, hi2 = xp.minimum(lo2, xp.maximum(lo, v)), xp.maximum(hi2, xp.minimum(hi, v))
         lo, hi = xp.minimum(lo, v), xp.maximum(hi, v)
-    return lo, hi
+    return lo, lo2, hi, hi2
 
 
 def background(retina, surround: int, xp=jnp):
@@ -265,6 +271,19 @@ def noise_level(contrast, xp=jnp):
         above = xp.sum(resid > mid, axis=(0, 1)) >= half
         lo, hi = xp.where(above, mid, lo), xp.where(above, hi, mid)
     return MAD_TO_SIGMA * lo
+
+
+def outliers(y, lo, lo2, hi, hi2, xp=jnp):
+    """``y [H, W, *lanes]`` with its stuck squares pulled back into their neighbours' range
+    (``_neighbours``' bounds): a square beyond all eight neighbours by more than ``OUTLIER`` takes
+    their maximum (minimum); and on a sheet with stuck pixels (at least ``STUCK_MIN`` squares beyond
+    all eight neighbours by more than ``STUCK_JUMP``: Gaussian noise of 0.1 gives none) a square beyond all but one of them, their second largest (smallest), so
+    that two stuck squares side by side go too (at 1% of the squares stuck, one retina in two has
+    such a pair, which the sheets read as a small object and the hand grasps: the table, in physics;
+    docs/measurements.md). An exact retina has no such square, and the stage its identity."""
+    stuck = xp.sum((y > hi + STUCK_JUMP) | (y < lo - STUCK_JUMP), axis=(0, 1)) >= STUCK_MIN
+    y1 = xp.where(y > hi + OUTLIER, hi, xp.where(y < lo - OUTLIER, lo, y))
+    return xp.where(stuck & (y > hi2 + OUTLIER), hi2, xp.where(stuck & (y < lo2 - OUTLIER), lo2, y1))
 
 
 def greyness(contrast, lo, xp=jnp):
@@ -381,9 +400,9 @@ def adapt(retina, config, xp=jnp, with_outline: bool = False):
     fixed = jax.lax.stop_gradient if xp is jnp else (lambda v: v)
     b = fixed(table_level(retina, background(retina, config.surround, xp), xp))
     y = weber(retina, b, xp)
-    lo, hi = (fixed(v) for v in _neighbours(xp, y))
+    lo, lo2, hi, hi2 = (fixed(v) for v in _neighbours(xp, y))
     ramp = xp.clip((greyness(y, lo, xp) - GREY_LOW) / (GREY_HIGH - GREY_LOW), 0.0, 1.0)
-    y = xp.where(y > hi + OUTLIER, hi, xp.where(y < lo - OUTLIER, lo, y))
+    y = outliers(y, lo, lo2, hi, hi2, xp)
     noise = noise_level(y, xp)
     tau = config.noise_gain * noise
     y = xp.where(tau > 0, 1.0 - soft_threshold(1.0 - soft_threshold(y, tau, xp), tau, xp), y)

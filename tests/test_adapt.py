@@ -65,7 +65,15 @@ def _oracle(r, config=CONFIG, picture=False, blur_only=False):
     lo, hi = ring(y, np.min), ring(y, np.max)
     dark = y > A.EDGE_EPS
     g = (dark & (y < 1 - A.EDGE_EPS) & (lo > A.EDGE_EPS)).sum() / max(dark.sum(), 1)
-    y = np.where(y > hi + A.OUTLIER, hi, np.where(y < lo - A.OUTLIER, lo, y))
+    # stuck squares: beyond all eight neighbours; on a sheet with stuck pixels (squares beyond all
+    # eight by STUCK_JUMP), beyond all but one (the second largest and smallest, from a sort)
+    srt = lambda k: ring(y, lambda v, axis: np.sort(v, axis=axis)[..., k])
+    lo2, hi2 = srt(1), srt(-2)
+    stuck = ((y > hi + A.STUCK_JUMP) | (y < lo - A.STUCK_JUMP)).sum() >= A.STUCK_MIN
+    if stuck:
+        y = np.where(y > hi2 + A.OUTLIER, hi2, np.where(y < lo2 - A.OUTLIER, lo2, y))
+    else:
+        y = np.where(y > hi + A.OUTLIER, hi, np.where(y < lo - A.OUTLIER, lo, y))
     soft = lambda v, tau: np.where(v >= 2 * tau, v, np.clip(2 * (v - tau), 0, None))
     # the noise: np.median against the stage's bisection (within its bracket), whose value goes on, so
     # that the deconvolution below does not amplify the bisection's rounding
@@ -203,19 +211,37 @@ def test_the_table_level_is_the_noisy_grey_tables_mean(table):
 
 
 def test_dead_pixels_and_noise_on_an_empty_table_vanish():
-    """Every stuck-at-1 square on an empty table vanishes, at the edges too, unless another touches it
-    (a pair of dark squares is a small object to any centre-surround field); sensor noise on a grey
-    table is cut to a trace."""
+    """On an empty table with stuck pixels, every stuck-at-1 square vanishes, at the edges too, but
+    those that touch two others or more (three side by side are a small object to any
+    centre-surround field): a lone one and a pair go, which the sheets read as a small object to
+    grasp; sensor noise on a grey table is cut to a trace."""
     empty = np.zeros((8, 50, 50), np.float32)
-    dead = _camera(empty, seed=1, dead=0.01)
+    dead = _camera(empty, seed=1, dead=0.04)  # 4%: pairs and triples on every sheet
     stuck = dead > 0
-    p = np.pad(stuck, [(0, 0), (1, 1), (1, 1)])
-    paired = stuck & np.any([p[:, 1 + di:51 + di, 1 + dj:51 + dj] for di in (-1, 0, 1) for dj in (-1, 0, 1)
-                             if di or dj], axis=0)
+    p = np.pad(stuck, [(0, 0), (1, 1), (1, 1)], mode="reflect")  # the stage mirrors beyond the edges
+    touching = sum(p[:, 1 + di:51 + di, 1 + dj:51 + dj].astype(int) for di in (-1, 0, 1) for dj in (-1, 0, 1)
+                   if di or dj)
     left = _adapt_jax(dead) > 0
-    assert stuck.sum() > 100 and not (left & ~paired).any() and left.sum() <= paired.sum()
+    paired = stuck & (touching == 1)
+    assert stuck.sum() > 300 and paired.sum() >= 16  # the case the second rule is for is there
+    np.testing.assert_array_equal(left, stuck & (touching >= 2))
     noisy = _camera(empty, seed=2, noise=0.1, table=0.3)
     assert _adapt_jax(noisy).mean() < 0.05 * noisy.mean()
+
+
+def test_a_pair_goes_only_on_a_sensor_with_stuck_pixels():
+    """Two dark squares side by side are a small object on a clean retina and are kept (the stage is
+    the identity there); on a sheet that shows stuck pixels elsewhere (two lone squares at 1) they
+    are taken for a stuck pair and go, with the lone ones."""
+    r = np.zeros((50, 50), np.float32)
+    r[20, 20:22] = 1.0
+    np.testing.assert_array_equal(_adapt_jax(r[None])[0], r)
+    stuck = r.copy()
+    stuck[5, 40] = stuck[44, 7] = 1.0
+    assert not _adapt_jax(stuck[None]).any()
+    one = r.copy()
+    one[5, 40] = 1.0  # one lone square is not yet a stuck sensor: it goes, the pair stays
+    np.testing.assert_array_equal(_adapt_jax(one[None])[0], r)
 
 
 def test_off_is_the_raw_retina():
