@@ -34,7 +34,9 @@ on one retina ``[H, W, *lanes]`` (trailing lane axes are independent retinas):
      the centre-surround residual ``y - mean_3x3(y)`` (its median absolute value, scaled to a
      Gaussian's standard deviation). Before it, a square darker (lighter) than all eight neighbours by
      more than ``OUTLIER`` takes their maximum (minimum): a small centre field against its immediate
-     surround, which removes dead and stuck pixels and salt-and-pepper noise.
+     surround, which removes dead and stuck pixels and salt-and-pepper noise; on a sheet that shows
+     stuck pixels, a square beyond all but one neighbour takes the second largest (smallest), so that
+     a stuck pair goes too (``outliers``).
   4. The eye's optics undone. Defocus spreads an edge over ``2 sigma_b`` squares and fills a narrow gap
      between an object and a finger's place with grey, which the hand's footprint check reads as object.
      A retina's centre-surround fields are matched to its own eye's optics and undo part of their blur,
@@ -105,11 +107,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["adapt", "background", "weber", "table_level", "noise_level", "greyness", "soft_threshold", "edge_spread",
+__all__ = ["adapt", "background", "weber", "table_level", "noise_level", "outliers", "greyness", "soft_threshold", "edge_spread",
            "blur_sigma", "deblur", "wiener_taps", "fit_picture", "GREY_KEEP", "S0", "SPREAD_BIAS",
            "SPREAD_BAND", "SPREAD_CORE", "SIGMA_LOW", "SIGMA_HIGH", "PSF_RADIUS", "WIENER_RADIUS",
            "WIENER_FREQS", "WIENER_LAMBDA", "WIENER_NOISE", "EDGE_EPS", "GREY_LOW", "GREY_HIGH",
-           "OUTLIER", "MAX_BACKGROUND", "TABLE_BIAS", "TABLE_FLOOR_LOW", "TABLE_FLOOR_HIGH", "MAD_TO_SIGMA",
+           "OUTLIER", "STUCK_MIN", "STUCK_JUMP", "MAX_BACKGROUND", "TABLE_BIAS", "TABLE_FLOOR_LOW", "TABLE_FLOOR_HIGH", "MAD_TO_SIGMA",
            "MEDIAN_RANGE", "MEDIAN_STEPS"]
 
 EDGE_EPS = 0.02  # contrast below this is bright (table); above 1 - EDGE_EPS, full object
@@ -277,10 +279,11 @@ def outliers(y, lo, lo2, hi, hi2, xp=jnp):
     """``y [H, W, *lanes]`` with its stuck squares pulled back into their neighbours' range
     (``_neighbours``' bounds): a square beyond all eight neighbours by more than ``OUTLIER`` takes
     their maximum (minimum); and on a sheet with stuck pixels (at least ``STUCK_MIN`` squares beyond
-    all eight neighbours by more than ``STUCK_JUMP``: Gaussian noise of 0.1 gives none) a square beyond all but one of them, their second largest (smallest), so
-    that two stuck squares side by side go too (at 1% of the squares stuck, one retina in two has
-    such a pair, which the sheets read as a small object and the hand grasps: the table, in physics;
-    docs/measurements.md). An exact retina has no such square, and the stage its identity."""
+    all eight neighbours by more than ``STUCK_JUMP``: Gaussian noise of 0.1 gives none) a square
+    beyond all but one of them, their second largest (smallest), so that two stuck squares side by
+    side go too. At 1% of the squares stuck (half at 1) 22% of empty 50 x 50 sheets have such a pair,
+    which the sheets read as a small object and the hand grasps: an empty table, in physics
+    (docs/measurements.md). An exact retina has no such square, and the stage is its identity."""
     stuck = xp.sum((y > hi + STUCK_JUMP) | (y < lo - STUCK_JUMP), axis=(0, 1)) >= STUCK_MIN
     y1 = xp.where(y > hi + OUTLIER, hi, xp.where(y < lo - OUTLIER, lo, y))
     return xp.where(stuck & (y > hi2 + OUTLIER), hi2, xp.where(stuck & (y < lo2 - OUTLIER), lo2, y1))
