@@ -244,6 +244,25 @@ def test_a_pair_goes_only_on_a_sensor_with_stuck_pixels():
     np.testing.assert_array_equal(_adapt_jax(one[None])[0], r)
 
 
+def test_the_reflex_grasps_the_object_not_a_stuck_pair(monkeypatch):
+    """rgb_train's m35 (a training object) under 1% dead pixels, the sweep's draw (tests/data: its
+    clean and camera retinas): 13 squares stuck at 1 on the table, two of them side by side at row 46.
+    The reflex's command is sound on the clean retina. Without the pair rule (its gate out of reach)
+    the pair survives the adaptation, and the reflex grasped it: an opening of 2, nothing in the slot
+    (docs/measurements.md, "Stuck pairs")."""
+    import os
+
+    data = np.load(os.path.join(os.path.dirname(__file__), "data", "stuck_pair_rgb_m35.npz"))
+    clean, camera = data["clean"], data["camera"]
+    command = tectum.reflex(jnp.asarray(camera), CONFIG)
+    assert bool(command.valid) and bool(tectum.hand.sound(jnp.asarray(clean), command, CONFIG.hand))
+    pair = (slice(46, 47), slice(16, 18))
+    assert (camera[pair] == 1).all() and (clean[pair] == 0).all()
+    assert (A.adapt(camera.astype(np.float64), CONFIG, xp=np)[pair] == 0).all()
+    monkeypatch.setattr(A, "STUCK_MIN", 10 ** 6)  # numpy: nothing compiled holds the constant
+    assert (A.adapt(camera.astype(np.float64), CONFIG, xp=np)[pair] == 1).all()
+
+
 def test_off_is_the_raw_retina():
     x = _camera(_clean(1)[:4], seed=5, noise=0.1, table=0.2)
     raw = CONFIG.replace(adapt=False)
