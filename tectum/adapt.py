@@ -107,12 +107,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["adapt", "background", "weber", "table_level", "noise_level", "outliers", "greyness", "soft_threshold", "edge_spread",
-           "blur_sigma", "deblur", "wiener_taps", "fit_picture", "GREY_KEEP", "S0", "SPREAD_BIAS",
-           "SPREAD_BAND", "SPREAD_CORE", "SIGMA_LOW", "SIGMA_HIGH", "PSF_RADIUS", "WIENER_RADIUS",
-           "WIENER_FREQS", "WIENER_LAMBDA", "WIENER_NOISE", "EDGE_EPS", "GREY_LOW", "GREY_HIGH",
-           "OUTLIER", "STUCK_MIN", "STUCK_JUMP", "MAX_BACKGROUND", "TABLE_BIAS", "TABLE_FLOOR_LOW", "TABLE_FLOOR_HIGH", "MAD_TO_SIGMA",
-           "MEDIAN_RANGE", "MEDIAN_STEPS"]
+__all__ = ["adapt", "background", "weber", "table_level", "noise_level", "outliers", "greyness",
+           "soft_threshold", "edge_spread", "blur_sigma", "deblur", "wiener_taps", "fit_picture",
+           "GREY_KEEP", "S0", "SPREAD_BIAS", "SPREAD_BAND", "SPREAD_CORE", "SIGMA_LOW", "SIGMA_HIGH",
+           "PSF_RADIUS", "WIENER_RADIUS", "WIENER_FREQS", "WIENER_LAMBDA", "WIENER_NOISE", "EDGE_EPS",
+           "GREY_LOW", "GREY_HIGH", "OUTLIER", "STUCK_MIN", "STUCK_JUMP", "MAX_BACKGROUND", "TABLE_BIAS",
+           "TABLE_FLOOR_LOW", "TABLE_FLOOR_HIGH", "MAD_TO_SIGMA", "MEDIAN_RANGE", "MEDIAN_STEPS"]
 
 EDGE_EPS = 0.02  # contrast below this is bright (table); above 1 - EDGE_EPS, full object
 GREY_LOW, GREY_HIGH = 0.1, 0.2  # greyness G at which the soft threshold starts, and is full
