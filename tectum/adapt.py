@@ -118,8 +118,9 @@ EDGE_EPS = 0.02  # contrast below this is bright (table); above 1 - EDGE_EPS, fu
 GREY_LOW, GREY_HIGH = 0.1, 0.2  # greyness G at which the soft threshold starts, and is full
 OUTLIER = 0.25  # a square beyond its eight neighbours' range by more than this is pulled back
 # a sheet with at least STUCK_MIN squares beyond all eight neighbours by more than STUCK_JUMP has
-# stuck pixels (``outliers``): 1-22 a sheet at 0.5-1% stuck, none on 384 clean, noisy (0.1), blurred,
-# shadowed or grey-table retinas of the families and the real training splits (docs/measurements.md)
+# stuck pixels (``outliers``): 2 or more on 98% of sheets at 0.5% stuck and on all at 1% (up to 22),
+# none on 384 clean, noisy (0.1), blurred, shadowed or grey-table retinas of the families and the real
+# training splits (docs/measurements.md)
 STUCK_MIN, STUCK_JUMP = 2, 0.5
 MAX_BACKGROUND = 0.95  # the table level is capped here: no Weber gain beyond 20
 # The opening's depth under a noisy grey table's mean, in noise deviations (``table_level``): flat
@@ -285,8 +286,8 @@ def outliers(y, lo, lo2, hi, hi2, xp=jnp):
     which the sheets read as a small object and the hand grasps: an empty table, in physics
     (docs/measurements.md). An exact retina has no such square, and the stage is its identity."""
     stuck = xp.sum((y > hi + STUCK_JUMP) | (y < lo - STUCK_JUMP), axis=(0, 1)) >= STUCK_MIN
-    y1 = xp.where(y > hi + OUTLIER, hi, xp.where(y < lo - OUTLIER, lo, y))
-    return xp.where(stuck & (y > hi2 + OUTLIER), hi2, xp.where(stuck & (y < lo2 - OUTLIER), lo2, y1))
+    top, bottom = xp.where(stuck, hi2, hi), xp.where(stuck, lo2, lo)
+    return xp.where(y > top + OUTLIER, top, xp.where(y < bottom - OUTLIER, bottom, y))
 
 
 def greyness(contrast, lo, xp=jnp):
