@@ -288,7 +288,8 @@ def agreement(result, tcfg=TrialConfig(), time_box=None, path=None, chunk=32):
             out["trials"].append({"name": result["records"][i]["name"], "kind": kind, "command": list(map(float, c)),
                                   "stored": bool(stored), "native": bool(nat.success[k]), "mjx": bool(mj.success[k]),
                                   "lift_native": float(nat.lift[k]), "lift_mjx": float(mj.lift[k]),
-                                  "mjx_overflow": bool(mj.overflow[k]), "mjx_stable": bool(mj.stable[k])})
+                                  "mjx_overflow": bool(mj.overflow[k]), "mjx_stable": bool(mj.stable[k]),
+                                  "mjx_retried": bool(mj.retried[k])})
         out.setdefault("seconds", {"native": 0.0, "mjx": 0.0})
         out["seconds"]["native"] += tm - tn
         out["seconds"]["mjx"] += te - tm

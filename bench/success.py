@@ -413,14 +413,16 @@ def main(argv=None):
     on_cpu = devices[0].platform == "cpu"
     a.exhaustive_chunk = a.exhaustive_chunk or (4 if on_cpu else 32)
     if a.map_batch or not on_cpu:
-        tcfg = tcfg.replace(map_batch=a.map_batch or a.n * len(baselines.METHODS))
+        mb = a.map_batch or a.n * len(baselines.METHODS)
+        tcfg = tcfg.replace(map_batch=mb, retry_batch=mb)  # a card steps a second pass's trials together too
     result = {"program": "bench.success", "machine": _common.machine(devices), "engine": engine,
               "n_per_family": a.n, "chunk": a.chunk, "seed": a.seed, "families": {}, "compute": {},
               "definitions": {"between": "attempted, slot < 1 square of darkness, slot centre inside the "
                                          "objects' convex hull and outside every object (>= 2 objects)",
                               "rates": "over all scenes; invalid commands count as failures"},
               "trial_config": None}
-    result["trial_config"] = {k: getattr(tcfg, k) for k in ("dt", "n_steps", "iterations", "max_geom_pairs", "map_batch")}
+    result["trial_config"] = {k: getattr(tcfg, k) for k in ("dt", "n_steps", "iterations", "max_geom_pairs", "map_batch",
+                                                             "retry_geom_pairs", "retry_batch")}
     methods = list(baselines.METHODS)
     prog = _common.Progress(len(families) * (len(methods) + 2) + len(height_families), "start")
     key = jax.random.PRNGKey(a.seed)
@@ -480,7 +482,7 @@ def main(argv=None):
         for i, m in enumerate(methods):
             s = slice(i * n, (i + 1) * n)
             fam_out[m].update(success=res.success[s].mean(), stable=res.stable[s].mean(),
-                              blocked=(res.blocked[s] & res.attempted[s]).mean())
+                              blocked=(res.blocked[s] & res.attempted[s]).mean(), retried=res.retried[s].mean())
         result["families"][fam] = fam_out
         for m in methods:
             ts = [result["families"][f][m]["seconds_per_grasp"] for f in result["families"]]

@@ -8,7 +8,8 @@ For each batch size: a batch of different scenes (families in turn) with the ref
 (``sim.trials``' compiled program, sharded over every local device of the platform when there are
 several) with its compile time (``lower().compile()``) apart from its run time; native MuJoCo
 (``mujoco.rollout``) on the same models, states and controls, single-threaded and with one thread per
-core; the ratio MJX / native (multithreaded); MJX-native agreement on success; peak memory (host
+core; MJX's second pass (``sim.trials.retry``: the trials that overflowed the contact budget, again with
+``retry_geom_pairs``), timed apart with its compile (``retry_s``; ``trials_per_s`` is the first pass); the ratio MJX / native (multithreaded); MJX-native agreement on success; peak memory (host
 ``ru_maxrss``; on an accelerator, JAX's ``peak_bytes_in_use``).
 
 Where each engine wins, and why. On a CPU native MuJoCo wins by 5-10x per trial: its C pipeline
@@ -114,7 +115,7 @@ def main(argv=None):
         prog.update(0, f"batch {b}: scenes")
         t0 = time.perf_counter()
         if a.map_batch or devices[0].platform != "cpu":
-            cfg = TrialConfig().replace(map_batch=a.map_batch or b)
+            cfg = TrialConfig().replace(map_batch=a.map_batch or b, retry_batch=a.map_batch or b)
         sc, setup = _batch(b, a.seed + b, cfg, a.workers)
         row["scene_seconds"] = time.perf_counter() - t0
         row["map_batch"] = cfg.map_batch
@@ -122,8 +123,12 @@ def main(argv=None):
         row["simulated"] = sim
         prog.update(1, f"batch {b}: mjx")
         raw, comp_s, run_s = _mjx_timed(setup, devices)
+        t0 = time.perf_counter()
+        raw = st.retry(setup, st.RawTrials(*(np.asarray(v) for v in raw)), devices)  # overflowed trials again
+        retry_s = time.perf_counter() - t0
         mjx_res = st.outcome(setup, raw)
         row["mjx"] = {"compile_s": comp_s, "run_s": run_s, "trials_per_s": sim / run_s,
+                      "retried": int(mjx_res.retried.sum()), "retry_s": retry_s,
                       "success": mjx_res.success.mean(), "stable": mjx_res.stable.mean(),
                       "peak_host_mb": _peak_rss_mb(), "peak_device_mb": _device_peak_mb(devices),
                       "devices": len(devices)}

@@ -22,11 +22,14 @@ Fixed sizes. Newton, 4 iterations and 6 line-search steps (fewer gave NaNs and p
 native); pyramidal cones; implicitfast with joint damping so dt = 4 ms stays stable. Contacts:
 feet-table (12 sphere-plane contacts, cheap) and hand-object boxes (box-box, 4 contacts a pair);
 ``max_geom_pairs`` (8: fingers and palm on up to 8 boxes) keeps the nearest hand-box pairs by bounding
-sphere, so the box-box budget is ``4 * max_geom_pairs`` contacts whatever the scene. A step where more
-hand-box pairs than that come within 1 mm sets ``overflow`` and makes the trial unstable. ``_dropped``
-replays MJX's own cull, for diagnosis only (docs/measurements.md: it culls touching pairs on curved
-objects, yet those trials lift like native's). On a GPU the same call runs there; ``impl="warp"`` would
-replace the fixed-size contact list with ``naconmax``/``njmax`` budgets.
+sphere, so the box-box budget is ``4 * max_geom_pairs`` contacts whatever the scene. A trial in which
+more hand-box pairs than that come within 1 mm at some step (``overflow``) is stepped again with
+``retry_geom_pairs`` (24: every pair of the hand with one object's boxes; ``retry``, called by ``run``),
+and only an overflow of that budget makes a trial unstable: on curved objects a sound grasp brings 9-12
+pairs near, and at 8 those trials were all counted failures where native MuJoCo held them
+(docs/measurements.md). ``_dropped`` replays MJX's own cull, for diagnosis only (it culls touching
+pairs on curved objects, yet those trials lift like native's). On a GPU the same call runs there;
+``impl="warp"`` would replace the fixed-size contact list with ``naconmax``/``njmax`` budgets.
 
 Native MuJoCo (``engine="native"``) is the referee: the same models, compiled per scene with ``MjSpec``
 (editing ``geom_size`` in place loses contacts), stepped by ``mujoco.rollout``; it has no contact
@@ -56,7 +59,7 @@ from tectum.shard import global_batch, local_rows
 mjx = import_mjx()
 
 __all__ = ["TrialConfig", "TrialResult", "TrialSetup", "RawTrials", "prepare", "run", "outcome", "grasp_trials",
-           "mjx_program", "MIN_OBJECT_SIZE", "MIN_OBJECT_AREA"]
+           "mjx_program", "retry", "MIN_OBJECT_SIZE", "MIN_OBJECT_AREA"]
 
 MIN_OBJECT_SIZE = 0.2  # cm: the thinnest object side the world models (a foot is 0.2 cm in radius)
 MIN_OBJECT_AREA = 0.04  # cm^2
@@ -97,6 +100,9 @@ class TrialConfig(HandDimensions):
     iterations: int = 4  # Newton iterations (docs/measurements.md: fewer gave NaNs)
     ls_iterations: int = 6  # line-search iterations (docs/measurements.md)
     max_geom_pairs: int = 8  # hand-box pairs solved per step: fingers and palm on up to 8 boxes
+    retry_geom_pairs: int = 24  # MJX trials that overflowed max_geom_pairs are stepped again with this many
+    # (every pair of the hand's 3 geoms with one object's 8 boxes); 0, or not above max_geom_pairs: never
+    retry_batch: int = 8  # trials per vmap chunk of that second pass (at most map_batch)
     start_clearance: float = 1.0  # fingertips start this far above the tallest object top
     tip_clearance: float = 0.3  # fingertips stop this far above the table (table contacts are off)
     lift_height: float = 10.0  # issue 3
@@ -138,7 +144,7 @@ class TrialConfig(HandDimensions):
 
 
 _MAY_BE_ZERO = ("object_friction", "table_friction", "finger_friction", "palm_damping", "finger_damping",
-                 "start_clearance", "tip_clearance", "min_gap", "blocked_margin", "supports")
+                 "start_clearance", "tip_clearance", "min_gap", "blocked_margin", "supports", "retry_geom_pairs")
 
 
 class TrialResult(NamedTuple):
@@ -153,8 +159,11 @@ class TrialResult(NamedTuple):
     object_pose: that object's final (x, y, z) in cm and quaternion (w, x, y, z).
     gap: final gap between the fingers' inner faces, cm.
     blocked: the descent stopped ``blocked_margin`` or more above its goal (the hand landed on something).
-    overflow: (MJX) more hand-box pairs came within 1 mm than ``max_geom_pairs`` at some step.
+    overflow: (MJX) more hand-box pairs came within 1 mm than the budget at some step: ``max_geom_pairs``,
+      or ``retry_geom_pairs`` where the trial was stepped again (``retried``).
     finite: the state stayed finite.
+    retried: (MJX) the trial overflowed ``max_geom_pairs`` and was stepped again with ``retry_geom_pairs``
+      (its outcome is that second pass's).
     """
     success: np.ndarray
     lift: np.ndarray
@@ -166,6 +175,7 @@ class TrialResult(NamedTuple):
     blocked: np.ndarray
     overflow: np.ndarray
     finite: np.ndarray
+    retried: np.ndarray
 
 
 # --- inputs -----------------------------------------------------------------------------------------
@@ -367,12 +377,13 @@ class RawTrials(NamedTuple):
 
     qpos: final state ``[m, nq]`` (SI). finite: the state stayed finite (native: and never reset).
     overflow: (MJX) the contact budget was exceeded at some step. z_close: palm z (m) when the fingers
-    start closing.
+    start closing. retried: (MJX) stepped again with ``retry_geom_pairs`` (``run``); None: no trial was.
     """
     qpos: np.ndarray
     finite: np.ndarray
     overflow: np.ndarray
     z_close: np.ndarray
+    retried: np.ndarray | None = None
 
 
 def prepare(objects, commands, config: TrialConfig = TrialConfig(), workers: int = 1, levels=None,
@@ -445,19 +456,47 @@ def run(setup: TrialSetup, engine: str = "mjx", threads: int = 2, devices=None, 
     if engine == "native":
         return _run_native(setup.models, setup.qpos, setup.ctrl, setup.config, threads)
     program, args = mjx_program(setup, devices, batch)
-    return RawTrials(*local_rows(tuple(program(*args)), m))
+    return retry(setup, RawTrials(*local_rows(tuple(program(*args)), m)), devices)
+
+
+def retry(setup: TrialSetup, raw: RawTrials, devices=None) -> RawTrials:
+    """``raw`` with the trials that overflowed ``max_geom_pairs`` stepped again with
+    ``retry_geom_pairs`` hand-box pairs, in chunks of ``retry_batch`` (a second compiled program), and
+    marked ``retried``. Why: MJX keeps the ``max_geom_pairs`` pairs nearest by bounding sphere, and a
+    trial with more pairs near than that may have lost a contact, so its outcome is not physics'; on
+    curved objects a sound grasp brings 9-12 pairs near (docs/measurements.md), and such trials were
+    counted unstable where native MuJoCo held them. Not in a run whose devices span several processes
+    (their programs are collective, and each process's overflows differ): there an overflow stays one."""
+    cfg = setup.config
+    over = np.flatnonzero(np.asarray(raw.overflow))
+    several = devices is not None and len({d.process_index for d in devices}) > 1
+    if cfg.retry_geom_pairs <= cfg.max_geom_pairs or over.size == 0 or several:
+        return raw
+    again = cfg.replace(max_geom_pairs=cfg.retry_geom_pairs, retry_geom_pairs=0,
+                        map_batch=min(cfg.map_batch, cfg.retry_batch))
+    sub = setup._replace(index=setup.index[over], models=[setup.models[i] for i in over], qpos=setup.qpos[over],
+                         ctrl=setup.ctrl[over], config=again)
+    program, args = mjx_program(sub, devices)
+    second = local_rows(tuple(program(*args)), over.size)
+    merged = [np.array(v) for v in raw[:4]]
+    for full, part in zip(merged, second):
+        full[over] = np.asarray(part)
+    retried = np.zeros(len(merged[0]), bool)
+    retried[over] = True
+    return RawTrials(*merged, retried=retried)
 
 
 def outcome(setup: TrialSetup, raw: RawTrials) -> TrialResult:
     """The ``TrialResult`` of every trial of ``setup`` from the attempted ones' ``raw`` outputs; a trial
     not attempted has ``success=False``, ``lift=0``, ``stable=True`` and its first object's start pose."""
     cfg, n, m = setup.config, len(setup.objects), len(setup.index)
-    raw = RawTrials(*(np.asarray(v)[:m] for v in raw))
+    retried = np.zeros(m, bool) if raw.retried is None else np.asarray(raw.retried)[:m]
+    raw = RawTrials(*(np.asarray(v)[:m] for v in raw[:4]), retried=retried)
     out = _not_attempted(setup)
     if m == 0:
         return out
     goal = None if setup.grasp_z is None else setup.grasp_z[setup.index]
-    res = _outcome([setup.objects[i] for i in setup.index], setup.qpos, *raw, cfg, goal)
+    res = _outcome([setup.objects[i] for i in setup.index], setup.qpos, *raw[:4], cfg, goal)._replace(retried=retried)
     merged = {}
     for f in TrialResult._fields:
         full = np.array(getattr(out, f))
@@ -697,7 +736,8 @@ def _outcome(objects, q0, q1, finite, overflow, z_close, cfg, goal=None):
     blocked = z_close / world.CM > goal + cfg.blocked_margin
     success = stable & (np.nan_to_num(lift, nan=-1.0) >= cfg.success_lift) & (gap > cfg.min_gap)
     return TrialResult(success=success, lift=lift, stable=stable, attempted=np.ones(len(held), bool), held=held,
-                       object_pose=pose, gap=gap, blocked=blocked, overflow=overflow, finite=finite)
+                       object_pose=pose, gap=gap, blocked=blocked, overflow=overflow, finite=finite,
+                       retried=np.zeros(len(held), bool))
 
 
 def _not_attempted(setup):
@@ -711,4 +751,4 @@ def _not_attempted(setup):
     return TrialResult(success=np.zeros(n, bool), lift=np.zeros(n), stable=np.ones(n, bool),
                        attempted=setup.attempted.copy(), held=np.zeros(n, int), object_pose=pose,
                        gap=np.zeros(n), blocked=np.zeros(n, bool), overflow=np.zeros(n, bool),
-                       finite=np.ones(n, bool))
+                       finite=np.ones(n, bool), retried=np.zeros(n, bool))

@@ -107,3 +107,30 @@ def test_staged_mjx_on_a_tiny_batch_agrees_with_native(staged):
     s2 = trials.prepare([objects[i] for i in sub], np.asarray(BEFORE["commands"])[sub])
     r = trials.outcome(s2, trials.run(s2, "mjx"))
     assert np.mean(r.success == native.success[sub]) >= 0.75
+
+
+@pytest.mark.slow
+def test_an_overflowed_trial_is_stepped_again_at_the_larger_budget(staged):
+    """With a budget of one hand-box pair, every grasp overflows (two fingers touch the object). ``run``
+    steps those trials again with ``retry_geom_pairs`` = 8 and marks them ``retried``; their outcome is
+    then that of the default budget from the start (the second pass is the default's very program), not
+    an unstable failure."""
+    setup, native = staged
+    sub = [int(i) for i in setup.index[:4]]
+    objects, _ = _inputs()
+    objs, rows = [objects[i] for i in sub], np.asarray(BEFORE["commands"])[sub]
+    tight = TrialConfig(max_geom_pairs=1, retry_geom_pairs=8, retry_batch=32)
+    s1 = trials.prepare(objs, rows, tight)
+    program, args = trials.mjx_program(s1)
+    first = np.asarray(program(*args).overflow)[:len(sub)]
+    assert first.sum() >= 2  # the grasps among the four
+    r = trials.outcome(s1, trials.run(s1, "mjx"))
+    np.testing.assert_array_equal(r.retried, first)
+    s0 = trials.prepare(objs, rows)
+    r0 = trials.outcome(s0, trials.run(s0, "mjx"))
+    assert not r0.overflow.any() and not r0.retried.any()
+    assert not r.overflow.any()
+    np.testing.assert_array_equal(r.success, r0.success)
+    np.testing.assert_allclose(r.lift, r0.lift, atol=1e-6)
+    never = trials.outcome(s1, trials.run(s1._replace(config=tight.replace(retry_geom_pairs=0)), "mjx"))
+    assert not never.retried.any() and not never.stable[first].any() and not never.success[first].any()
