@@ -25,8 +25,8 @@ feet-table (12 sphere-plane contacts, cheap) and hand-object boxes (box-box, 4 c
 sphere, so the box-box budget is ``4 * max_geom_pairs`` contacts whatever the scene. A trial in which
 more hand-box pairs than that come within 1 mm at some step (``overflow``) is stepped again with
 ``retry_geom_pairs`` (24: every pair of the hand with one object's boxes; ``retry``, called by ``run``),
-and only an overflow of that budget makes a trial unstable: on curved objects a sound grasp brings 9-12
-pairs near, and at 8 those trials were all counted failures where native MuJoCo held them
+and only an overflow of that budget makes a trial unstable: on curved objects a sound grasp can bring
+more than 8 pairs near, and those trials were all counted failures where native MuJoCo held them
 (docs/measurements.md). ``_dropped`` replays MJX's own cull, for diagnosis only (it culls touching
 pairs on curved objects, yet those trials lift like native's). On a GPU the same call runs there;
 ``impl="warp"`` would replace the fixed-size contact list with ``naconmax``/``njmax`` budgets.
@@ -464,8 +464,8 @@ def retry(setup: TrialSetup, raw: RawTrials, devices=None) -> RawTrials:
     ``retry_geom_pairs`` hand-box pairs, in chunks of ``retry_batch`` (a second compiled program), and
     marked ``retried``. Why: MJX keeps the ``max_geom_pairs`` pairs nearest by bounding sphere, and a
     trial with more pairs near than that may have lost a contact, so its outcome is not physics'; on
-    curved objects a sound grasp brings 9-12 pairs near (docs/measurements.md), and such trials were
-    counted unstable where native MuJoCo held them. Not in a run whose devices span several processes
+    curved objects a sound grasp can bring more than 8 pairs near, and such trials were counted unstable
+    where native MuJoCo held them (docs/measurements.md). Not in a run whose devices span several processes
     (their programs are collective, and each process's overflows differ): there an overflow stays one."""
     cfg = setup.config
     over = np.flatnonzero(np.asarray(raw.overflow))
