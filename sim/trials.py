@@ -668,7 +668,8 @@ def mjx_program(setup: TrialSetup, devices=None, batch: int | None = None):
     last trial, assembled with ``jax.make_array_from_process_local_data``); read it back with
     ``tectum.shard.local_rows``.
     """
-    cfg, models = setup.config, setup.models
+    # the second pass's settings do not enter the stepped program: one program for configs that differ in them
+    cfg, models = setup.config.replace(retry_geom_pairs=0, retry_batch=1), setup.models
     if not models:
         raise ValueError(f"no attempted trials to step (process {jax.process_index()})")
     devices = [jax.local_devices()[0]] if devices is None else list(devices)

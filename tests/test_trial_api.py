@@ -110,27 +110,32 @@ def test_staged_mjx_on_a_tiny_batch_agrees_with_native(staged):
 
 
 @pytest.mark.slow
-def test_an_overflowed_trial_is_stepped_again_at_the_larger_budget(staged):
-    """With a budget of one hand-box pair, every grasp overflows (two fingers touch the object). ``run``
-    steps those trials again with ``retry_geom_pairs`` = 8 and marks them ``retried``; their outcome is
-    then that of the default budget from the start (the second pass is the default's very program), not
-    an unstable failure."""
-    setup, native = staged
-    sub = [int(i) for i in setup.index[:4]]
-    objects, _ = _inputs()
-    objs, rows = [objects[i] for i in sub], np.asarray(BEFORE["commands"])[sub]
-    tight = TrialConfig(max_geom_pairs=1, retry_geom_pairs=8, retry_batch=32)
-    s1 = trials.prepare(objs, rows, tight)
-    program, args = trials.mjx_program(s1)
-    first = np.asarray(program(*args).overflow)[:len(sub)]
-    assert first.sum() >= 2  # the grasps among the four
-    r = trials.outcome(s1, trials.run(s1, "mjx"))
-    np.testing.assert_array_equal(r.retried, first)
-    s0 = trials.prepare(objs, rows)
-    r0 = trials.outcome(s0, trials.run(s0, "mjx"))
-    assert not r0.overflow.any() and not r0.retried.any()
-    assert not r.overflow.any()
-    np.testing.assert_array_equal(r.success, r0.success)
-    np.testing.assert_allclose(r.lift, r0.lift, atol=1e-6)
-    never = trials.outcome(s1, trials.run(s1._replace(config=tight.replace(retry_geom_pairs=0)), "mjx"))
-    assert not never.retried.any() and not never.stable[first].any() and not never.success[first].any()
+def test_an_overflowed_trial_is_stepped_again_at_the_larger_budget():
+    """On curved objects a sound grasp can bring more hand-box pairs within 1 mm than MJX's
+    ``max_geom_pairs`` = 8 (two of these eight ellipses). ``run`` steps those trials again with
+    ``retry_geom_pairs`` = 24 and marks them ``retried``: their outcome is then that of the larger
+    budget from the start, and every trial's success is native MuJoCo's. Without the second pass the
+    overflowed trials are unstable failures."""
+    from tectum.sim import scenes
+
+    sc = scenes.generate("ellipse", 8, seed=0)
+    objs = [s.polygons for s in sc]
+    cmd = tectum.reflex(np.stack([s.retina for s in sc]).astype(np.float32))
+    setup = trials.prepare(objs, cmd)
+    cfg = setup.config
+    never = setup._replace(config=cfg.replace(retry_geom_pairs=0))  # the first pass alone
+    r0 = trials.outcome(never, trials.run(never, "mjx"))
+    first = r0.overflow[setup.index]
+    assert first.sum() >= 1 and not r0.retried.any()
+    k = setup.index[first]
+    assert not r0.stable[k].any() and not r0.success[k].any()
+    r = trials.outcome(setup, trials.run(setup, "mjx"))
+    np.testing.assert_array_equal(r.retried[setup.index], first)
+    assert not r.overflow.any() and r.stable.all()
+    native = trials.outcome(setup, trials.run(setup, "native"))
+    np.testing.assert_array_equal(r.success, native.success)
+    wide = setup._replace(config=cfg.replace(max_geom_pairs=cfg.retry_geom_pairs, retry_geom_pairs=0,
+                                             map_batch=min(cfg.map_batch, cfg.retry_batch)))
+    r24 = trials.outcome(wide, trials.run(wide, "mjx"))
+    np.testing.assert_array_equal(r.success[k], r24.success[k])
+    np.testing.assert_allclose(r.lift[k], r24.lift[k], atol=1e-5)
