@@ -159,6 +159,7 @@ def before(batches, repeats, commit=BEFORE, seed=0):
     import tempfile
 
     from bench.reflex import scene_pool
+    from tectum.cache import MIN_COMPILE_SECONDS, jax_cache_dir
 
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     git = lambda *a: subprocess.run(["git", *a], cwd=root, capture_output=True, text=True)
@@ -176,12 +177,16 @@ def before(batches, repeats, commit=BEFORE, seed=0):
             np.savez(os.path.join(tmp, "pool.npz"), x=pool.astype(np.float32))
             arg = ",".join(map(str, batches))
             path = lambda r: os.pathsep.join([r] + ([os.environ["PYTHONPATH"]] if os.environ.get("PYTHONPATH") else []))
-            procs = {k: subprocess.Popen([sys.executable, "-c", _WORKER, os.path.join(tmp, "pool.npz"), arg],
-                                         cwd=r, env={**os.environ, "PYTHONPATH": path(r)}, text=True,
-                                         stdin=subprocess.PIPE, stdout=subprocess.PIPE)
-                     for k, r in (("here", root), ("before", tree))}  # each tree's tectum first
-            for k, p in procs.items():
-                if p.stdout.readline().strip() != "ready":
+            # JAX's persistent cache for both workers, started one after the other (compiling is not timed): a
+            # tree whose programs equal this one's (``commit="HEAD"``, the test) reads them instead of compiling
+            env = {**os.environ, "JAX_COMPILATION_CACHE_DIR": jax_cache_dir(),
+                   "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": str(MIN_COMPILE_SECONDS)}
+            procs = {}
+            for k, r in (("here", root), ("before", tree)):  # each tree's tectum first on its path
+                procs[k] = subprocess.Popen([sys.executable, "-c", _WORKER, os.path.join(tmp, "pool.npz"), arg],
+                                            cwd=r, env={**env, "PYTHONPATH": path(r)}, text=True,
+                                            stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+                if procs[k].stdout.readline().strip() != "ready":
                     raise SystemExit(f"bench.fit before: the {k} worker failed (its error is above)")
             t = {k: {b: [] for b in batches} for k in procs}
             for r in range(repeats):

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import os
 
-__all__ = ["jax_cache_dir", "use_compilation_cache"]
+__all__ = ["jax_cache_dir", "use_compilation_cache", "MIN_COMPILE_SECONDS"]
 
 MIN_COMPILE_SECONDS = 1.0  # programs that compile faster than this are not worth a file
 
