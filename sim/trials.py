@@ -183,8 +183,8 @@ class TrialResult(NamedTuple):
 def _inside(outer, points):
     """Every point of ``points [m, 2]`` inside (or on) the simple polygon ``outer`` (winding number)."""
     a, b = outer, np.roll(outer, -1, 0)
-    ang = np.arctan2(np.cross(a[None] - points[:, None], b[None] - points[:, None]),
-                     np.einsum("pkd,pkd->pk", a[None] - points[:, None], b[None] - points[:, None]))
+    u, v = a[None] - points[:, None], b[None] - points[:, None]  # [m, k, 2]
+    ang = np.arctan2(u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0], np.einsum("pkd,pkd->pk", u, v))
     return bool(np.all(np.abs(ang.sum(1)) > np.pi))
 
 
