@@ -8,8 +8,9 @@ For each batch size: a batch of different scenes (families in turn) with the ref
 (``sim.trials``' compiled program, sharded over every local device of the platform when there are
 several) with its compile time (``lower().compile()``) apart from its run time; native MuJoCo
 (``mujoco.rollout``) on the same models, states and controls, single-threaded and with one thread per
-core; MJX's second pass (``sim.trials.retry``: the trials that overflowed the contact budget, again with
-``retry_geom_pairs``), timed apart with its compile (``retry_s``; ``trials_per_s`` is the first pass); the ratio MJX / native (multithreaded); MJX-native agreement on success; peak memory (host
+core; MJX's second pass (``sim.trials.retry``: the trials that overflowed the contact budget, again
+with ``retry_geom_pairs``), timed apart with its compile (``retry_s``; ``trials_per_s`` is the first
+pass); the ratio MJX / native (multithreaded); MJX-native agreement on success; peak memory (host
 ``ru_maxrss``; on an accelerator, JAX's ``peak_bytes_in_use``).
 
 Where each engine wins, and why. On a CPU native MuJoCo wins by 5-10x per trial: its C pipeline
@@ -124,7 +125,7 @@ def main(argv=None):
         prog.update(1, f"batch {b}: mjx")
         raw, comp_s, run_s = _mjx_timed(setup, devices)
         t0 = time.perf_counter()
-        raw = st.retry(setup, st.RawTrials(*(np.asarray(v) for v in raw[:4])), devices)  # overflowed trials again
+        raw = st.retry(setup, st.RawTrials(*raw[:4]), devices)  # the overflowed trials again (padding dropped)
         retry_s = time.perf_counter() - t0
         mjx_res = st.outcome(setup, raw)
         row["mjx"] = {"compile_s": comp_s, "run_s": run_s, "trials_per_s": sim / run_s,

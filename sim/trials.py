@@ -460,15 +460,17 @@ def run(setup: TrialSetup, engine: str = "mjx", threads: int = 2, devices=None, 
 
 
 def retry(setup: TrialSetup, raw: RawTrials, devices=None) -> RawTrials:
-    """``raw`` with the trials that overflowed ``max_geom_pairs`` stepped again with
-    ``retry_geom_pairs`` hand-box pairs, in chunks of ``retry_batch`` (a second compiled program), and
-    marked ``retried``. Why: MJX keeps the ``max_geom_pairs`` pairs nearest by bounding sphere, and a
-    trial with more pairs near than that may have lost a contact, so its outcome is not physics'; on
-    curved objects a sound grasp can bring more than 8 pairs near, and such trials were counted unstable
-    where native MuJoCo held them (docs/measurements.md). Not in a run whose devices span several processes
-    (their programs are collective, and each process's overflows differ): there an overflow stays one."""
-    cfg = setup.config
-    over = np.flatnonzero(np.asarray(raw.overflow))
+    """``raw`` (its first ``len(setup.index)`` rows) with the trials that overflowed ``max_geom_pairs``
+    stepped again with ``retry_geom_pairs`` hand-box pairs, in chunks of ``retry_batch`` (a second
+    compiled program), and marked ``retried``. Why: MJX keeps the ``max_geom_pairs`` pairs nearest by
+    bounding sphere, and a trial with more pairs near than that may have lost a contact, so its outcome
+    is not physics'; on curved objects a sound grasp can bring more than 8 pairs near, and such trials
+    were counted unstable where native MuJoCo held them (docs/measurements.md). Not in a run whose
+    devices span several processes (their programs are collective, and each process's overflows differ):
+    there an overflow stays one."""
+    cfg, m = setup.config, len(setup.index)
+    raw = RawTrials(*(np.asarray(v)[:m] for v in raw[:4]))  # a program's outputs may be padded beyond m
+    over = np.flatnonzero(raw.overflow)
     several = devices is not None and len({d.process_index for d in devices}) > 1
     if cfg.retry_geom_pairs <= cfg.max_geom_pairs or over.size == 0 or several:
         return raw
@@ -481,7 +483,7 @@ def retry(setup: TrialSetup, raw: RawTrials, devices=None) -> RawTrials:
     merged = [np.array(v) for v in raw[:4]]
     for full, part in zip(merged, second):
         full[over] = np.asarray(part)
-    retried = np.zeros(len(merged[0]), bool)
+    retried = np.zeros(m, bool)
     retried[over] = True
     return RawTrials(*merged, retried=retried)
 

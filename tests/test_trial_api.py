@@ -119,6 +119,7 @@ def test_an_overflowed_trial_is_stepped_again_at_the_larger_budget():
     from tectum.sim import scenes
 
     sc = scenes.generate("ellipse", 8, seed=0)
+    sc = sc[4:5] + sc[:4] + sc[5:]  # an overflowing trial first: the program pads its batch with copies of it
     objs = [s.polygons for s in sc]
     cmd = tectum.reflex(np.stack([s.retina for s in sc]).astype(np.float32))
     setup = trials.prepare(objs, cmd)
@@ -139,3 +140,9 @@ def test_an_overflowed_trial_is_stepped_again_at_the_larger_budget():
     r24 = trials.outcome(wide, trials.run(wide, "mjx"))
     np.testing.assert_array_equal(r.success[k], r24.success[k])
     np.testing.assert_allclose(r.lift[k], r24.lift[k], atol=1e-5)
+    program, args = trials.mjx_program(setup)  # the first pass's padded outputs, as a benchmark times them
+    padded = trials.RawTrials(*program(*args)[:4])
+    assert len(padded.overflow) > len(setup.index) and padded.overflow[len(setup.index):].all()
+    again = trials.outcome(setup, trials.retry(setup, padded))
+    np.testing.assert_array_equal(again.success, r.success)
+    np.testing.assert_array_equal(again.retried, r.retried)
