@@ -125,7 +125,7 @@ def main(argv=None):
         prog.update(1, f"batch {b}: mjx")
         raw, comp_s, run_s = _mjx_timed(setup, devices)
         t0 = time.perf_counter()
-        raw = st.retry(setup, st.RawTrials(*raw[:4]), devices)  # the overflowed trials again (padding dropped)
+        raw = st.retry(setup, raw, devices)  # the overflowed trials again (padding dropped)
         retry_s = time.perf_counter() - t0
         mjx_res = st.outcome(setup, raw)
         row["mjx"] = {"compile_s": comp_s, "run_s": run_s, "trials_per_s": sim / run_s,

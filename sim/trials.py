@@ -493,12 +493,12 @@ def outcome(setup: TrialSetup, raw: RawTrials) -> TrialResult:
     not attempted has ``success=False``, ``lift=0``, ``stable=True`` and its first object's start pose."""
     cfg, n, m = setup.config, len(setup.objects), len(setup.index)
     retried = np.zeros(m, bool) if raw.retried is None else np.asarray(raw.retried)[:m]
-    raw = RawTrials(*(np.asarray(v)[:m] for v in raw[:4]), retried=retried)
+    raw = [np.asarray(v)[:m] for v in raw[:4]]
     out = _not_attempted(setup)
     if m == 0:
         return out
     goal = None if setup.grasp_z is None else setup.grasp_z[setup.index]
-    res = _outcome([setup.objects[i] for i in setup.index], setup.qpos, *raw[:4], cfg, goal)._replace(retried=retried)
+    res = _outcome([setup.objects[i] for i in setup.index], setup.qpos, *raw, retried, cfg, goal)
     merged = {}
     for f in TrialResult._fields:
         full = np.array(getattr(out, f))
@@ -722,7 +722,7 @@ def _run_native(models, qpos, ctrl, cfg, threads=2):
     return RawTrials(final[:, 1:1 + nq], finite & no_reset, np.zeros(len(models), bool), traj[:, close_at - 1, 1 + 2])
 
 
-def _outcome(objects, q0, q1, finite, overflow, z_close, cfg, goal=None):
+def _outcome(objects, q0, q1, finite, overflow, z_close, retried, cfg, goal=None):
     n_obj = np.array([len(o) for o in objects])
     slots = np.arange(cfg.max_objects)
     z_index = 6 + 7 * slots + 2
@@ -740,7 +740,7 @@ def _outcome(objects, q0, q1, finite, overflow, z_close, cfg, goal=None):
     success = stable & (np.nan_to_num(lift, nan=-1.0) >= cfg.success_lift) & (gap > cfg.min_gap)
     return TrialResult(success=success, lift=lift, stable=stable, attempted=np.ones(len(held), bool), held=held,
                        object_pose=pose, gap=gap, blocked=blocked, overflow=overflow, finite=finite,
-                       retried=np.zeros(len(held), bool))
+                       retried=retried)
 
 
 def _not_attempted(setup):

@@ -141,7 +141,7 @@ def test_an_overflowed_trial_is_stepped_again_at_the_larger_budget():
     np.testing.assert_array_equal(r.success[k], r24.success[k])
     np.testing.assert_allclose(r.lift[k], r24.lift[k], atol=1e-5)
     program, args = trials.mjx_program(setup)  # the first pass's padded outputs, as a benchmark times them
-    padded = trials.RawTrials(*program(*args)[:4])
+    padded = program(*args)
     assert len(padded.overflow) > len(setup.index) and padded.overflow[len(setup.index):].all()
     again = trials.outcome(setup, trials.retry(setup, padded))
     np.testing.assert_array_equal(again.success, r.success)
