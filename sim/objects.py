@@ -74,7 +74,7 @@ from tectum.raster import check_polygon, polygon_area, rasterise
 from .scenes import Scene
 
 __all__ = ["SPLITS", "TRAINING", "HELD_OUT", "FAMILIES", "VAL_FRACTION", "RGB_DENSITY", "RealObject",
-           "ObjectSetUnavailable", "cache_dir", "names", "load", "load_object", "trial_config",
+           "ObjectSetUnavailable", "ObjectUnusable", "cache_dir", "names", "load", "load_object", "trial_config",
            "grasp_trials", "sound_on_shape", "sound_on_scenes", "ShapeFootprint", "exhaustive_on_shape", "ShapeSearch",
            "FINGER_FRAC", "PALM_FRAC", "SLOT_FRAC", "INNER_FRAC"]
 
@@ -96,6 +96,11 @@ FAMILIES = TRAINING  # the real-object families a benchmark may run (held-out on
 
 class ObjectSetUnavailable(RuntimeError):
     """The object set is not cached and could not be downloaded (no registry, no pip)."""
+
+
+class ObjectUnusable(ValueError):
+    """An object of a set that cannot be placed: its mesh is broken (random_urdfs 168's vertices are all
+    NaN), or it does not fit the retina with the hand round it at the cell size asked."""
 
 
 def cache_dir() -> Path:
@@ -235,6 +240,16 @@ def _obj_parts(path: Path) -> list[np.ndarray]:
     return [v[np.unique([i - 1 if i > 0 else len(v) + i for i in p])] for p in parts]
 
 
+def _finite_parts(parts, what: str) -> list:
+    """The convex parts ``[n, 3]`` with their non-finite vertices left out, those that keep at least 4.
+    Raises ``ObjectUnusable`` (naming ``what``) when none does."""
+    kept = [p[np.isfinite(p).all(1)] for p in parts]
+    kept = [p for p in kept if len(p) >= 4]
+    if not kept:
+        raise ObjectUnusable(f"{what}: no convex part with 4 finite vertices (a broken mesh in the set)")
+    return kept
+
+
 class _Body(NamedTuple):
     """An object in its own frame, metres: convex parts (urdf) or one triangle mesh (rgb)."""
     parts: list  # [n, 3] vertex arrays of convex parts, or None
@@ -257,8 +272,9 @@ def _body(split: str, name: str) -> _Body:
         if origin is not None and any(float(v) for v in (origin.get("xyz", "0 0 0") + " " + origin.get("rpy", "0 0 0")).split()):
             raise ValueError(f"urdf {name}: collision origin offsets are not supported")
         mass = float(urdf.find("./link/inertial/mass").get("value"))
-        parts = [p * scale for p in _obj_parts(root / name / geom.get("filename"))]
-        hulls = [trimesh.convex.convex_hull(p) for p in parts if len(p) >= 4]
+        parts = _finite_parts([p * scale for p in _obj_parts(root / name / geom.get("filename"))],
+                              f"urdf {name} ({geom.get('filename')})")
+        hulls = [trimesh.convex.convex_hull(p) for p in parts]
         vols = np.array([h.volume for h in hulls])
         com = np.sum([h.center_mass * v for h, v in zip(hulls, vols)], 0) / vols.sum()
         return _Body([h.vertices for h in hulls], trimesh.util.concatenate(hulls), com, mass)
@@ -383,6 +399,8 @@ def load_object(split: str, name: str, seed: int = 0, shape=(50, 50), cell: floa
     Raises:
       ValueError: unknown split, or an object that is not in ``split`` (held-out objects are loaded only
         under their own split's name).
+      ObjectUnusable (a ValueError): the object's mesh is broken, or it does not fit the retina with
+        the hand round it.
       ObjectSetUnavailable: the set is not cached and the registry cannot be reached.
     """
     import shapely
@@ -403,7 +421,7 @@ def load_object(split: str, name: str, seed: int = 0, shape=(50, 50), cell: floa
     h, w = shape
     room = np.minimum(np.array([w, h]) / 2 - np.maximum(-lo, hi) - _REACH, max_offset)
     if np.any(room < 0):
-        raise ValueError(f"object {name} ({hi - lo} units across) does not fit a {shape} retina with the hand round it")
+        raise ObjectUnusable(f"object {name} ({hi - lo} units across) does not fit a {shape} retina with the hand round it")
     offset = rng.uniform(-room, room)
     geom = shapely.affinity.translate(geom, w / 2 + offset[0], h / 2 + offset[1])
     geom = geom.simplify(_SIMPLIFY / cell, preserve_topology=True)
@@ -433,12 +451,23 @@ def _rings(geom, check=True):
 
 
 def load(split: str, n: int | None = None, seed: int = 0, **kwargs) -> list[RealObject]:
-    """The first ``n`` objects (all: None) of ``split`` in a seeded order, each placed by ``seed``
-    (``load_object``). The same arguments give the same objects."""
+    """The first ``n`` usable objects (all: None) of ``split`` in a seeded order, each placed by ``seed``
+    (``load_object``). The same arguments give the same objects. An object that cannot be placed
+    (``ObjectUnusable``: a broken mesh, or too large for the retina at this cell size) is left out with
+    a warning that names it, and the next in the order takes its place."""
+    import warnings
+
     all_names = names(split)
     order = np.random.default_rng(seed).permutation(len(all_names))
-    picked = [all_names[i] for i in order[:n]]
-    return [load_object(split, name, seed, **kwargs) for name in picked]
+    out = []
+    for i in order:
+        if n is not None and len(out) >= n:
+            break
+        try:
+            out.append(load_object(split, all_names[i], seed, **kwargs))
+        except ObjectUnusable as e:
+            warnings.warn(f"sim.objects.load: {split} object {all_names[i]} left out: {e}", stacklevel=2)
+    return out
 
 
 # --- trials ---------------------------------------------------------------------------------------------

@@ -92,6 +92,18 @@ def test_same_seed_same_object(urdf_names):
     assert [o.name for o in so.load("rgb_train", 3, seed=2)] == [o.name for o in so.load("rgb_train", 3, seed=2)]
 
 
+def test_a_broken_mesh_is_refused_by_name_and_load_takes_the_next(urdf_names):
+    """random_urdfs 168's vertices are all NaN: ``load_object`` says so (not qhull's error) and ``load``
+    leaves it out with a warning, taking the next object of the seeded order in its place."""
+    with pytest.raises(so.ObjectUnusable, match="168.*broken mesh"):
+        so.load_object("urdf_train", "168")
+    at = lambda seed: list(np.asarray(urdf_names)[np.random.default_rng(seed).permutation(len(urdf_names))])
+    seed = next(s for s in range(10_000) if at(s)[0] == "168")
+    with pytest.warns(UserWarning, match="168 left out"):
+        got = so.load("urdf_train", 2, seed=seed)
+    assert [o.name for o in got] == at(seed)[1:3]
+
+
 @pytest.mark.parametrize("split", ["urdf_train", "rgb_train"])
 def test_silhouette_area_is_the_meshes_projected_area(split, urdf_names, rgb_names):
     """Oracle: trimesh's own projection (``trimesh.path.polygons.projected``) of the mesh in the same
