@@ -74,7 +74,8 @@ must hold ``INNER_FRAC + INNER_NOISE noise`` of its area and the fingers and the
 Full hand before fingertips, clean before costly. Each sound pose has a grade (``poses``): ``FULL``
 where it is a full-hand grasp (the slot's inner half, by the palm, holds object on ``FULL_FRAC`` of
 its area; else a fingertip grasp), plus ``CLEAN`` where its costs take at most ``1 - CLEAN_RATIO``
-of what it holds. A neighbourhood's winner is its pose of highest grade, then score (``best_pose``).
+of what it holds and neither finger reads more than ``CLEAR_FINGER`` squares of object (a finger
+on the object's edge, however little of it, blocks the descent). A neighbourhood's winner is its pose of highest grade, then score (``best_pose``).
 In physics (native trials on the training splits) clean full-hand poses held 154 / 158, the others
 much less (a tight part's end taken at the fingertips, or a pose whose score the object under both
 fingers has cut, lands on the object): so fingertips are taken only where "a full hand grip is
@@ -112,7 +113,7 @@ from tectum.select import awkwardness, pool
 
 
 __all__ = ["edge_ramps", "sub_square", "fit", "best_pose", "turned", "regional", "candidates", "choose", "poses", "frame", "pose_grid", "STAND_OFFS",
-           "SIDE_SHIFTS", "OPENINGS_FRACTION", "PALM_GAP", "PALM_GAP_COST", "SAMPLES", "GRAD_EPS", "PART_EPS", "FULL_FRAC", "CLEAN_RATIO", "FULL", "CLEAN"]
+           "SIDE_SHIFTS", "OPENINGS_FRACTION", "PALM_GAP", "PALM_GAP_COST", "SAMPLES", "GRAD_EPS", "PART_EPS", "FULL_FRAC", "CLEAN_RATIO", "CLEAR_FINGER", "FULL", "CLEAN"]
 
 SAMPLES = 8  # frame-image samples per unit length (the edge model is resolved to 1/8 square)
 STAND_OFFS = tuple(0.25 * k for k in range(-4, 11))  # palm moved along the approach: -1 .. +2.5
@@ -141,6 +142,14 @@ FULL_FRAC = 0.20
 # candidates are searched until a clean full-hand pose is found; else the best found answers
 # (``choose``).
 CLEAN_RATIO = 0.9
+# ... and neither finger reads more than CLEAR_FINGER squares of object: in physics a finger that comes
+# down on the object's edge blocks the descent, however little of its area it covers. urdf_train, all
+# 718 objects (native, seed 0): of the issued sound poses, by the true shape's object under the more
+# covered finger, under 0.005 squares held 497 / 499, 0.005-0.02 45 / 47, 0.02-0.05 64 / 68, 0.05-0.1
+# 46 / 58, 0.1-0.2 14 / 21, 0.2-0.3 4 / 8, and the fit's picture read 0.03-0.09 under a finger of the
+# failed ones. Asking a clean pose to read clear (the search goes on to a candidate that is): held
+# 0.942 -> 0.956 of the 712 graspable at 0.01 (0.0 0.955, 0.02 0.955, 0.04 0.949; docs/measurements.md).
+CLEAR_FINGER = 0.01
 FULL, CLEAN = 1, 2
 # After the first candidates most lanes have their pose, and a lane searching on needs many: the
 # candidates are fitted a group of ``GROUP`` at a time (``choose``), and a group's fits that
@@ -292,7 +301,8 @@ def poses(dark, unseen, hand, xp=jnp, noise=0.0):
     openings, stand-offs, side shifts), ``-inf`` where the pose is not sound (module docstring), and its
     grade (int32): ``FULL`` if it is a full-hand grasp (the slot's inner half, by the palm, holds
     object on at least ``FULL_FRAC`` of its area; else a fingertip grasp), plus ``CLEAN`` if it is
-    clean (its score at least ``CLEAN_RATIO`` of its slot's and inner half's darkness); from the frame
+    clean (its score at least ``CLEAN_RATIO`` of its slot's and inner half's darkness, and at most
+    ``CLEAR_FINGER`` squares of object under either finger); from the frame
     images ``dark``, ``unseen`` ``[Ns, Nt]`` (``frame``'s sample grid). ``xp``: ``jax.numpy`` for the sheets,
     ``numpy`` for the serial organisation (``tectum.serial``): one reading of the poses for both.
 
@@ -358,7 +368,8 @@ def poses(dark, unseen, hand, xp=jnp, noise=0.0):
     # too, in the sheets and in the serial lists alike (the first in grid order wins), rather than
     # rounding (sums in another order) choosing between them
     score = xp.round(score / SCORE_STEP) * SCORE_STEP
-    grade = FULL * full.astype(xp.int32) + CLEAN * (ok & (score >= CLEAN_RATIO * (inner + slot))).astype(xp.int32)
+    grade = FULL * full.astype(xp.int32) + CLEAN * (ok & (score >= CLEAN_RATIO * (inner + slot))
+                                                  & (xp.maximum(left, right) <= CLEAR_FINGER)).astype(xp.int32)
     order = lambda v: xp.moveaxis(v, 1, 0)  # [n_w, n_s, n_t]
     return order(xp.where(ok, score, -xp.inf)), order(grade)
 

@@ -154,6 +154,41 @@ def test_object_under_both_fingers_costs_what_the_frame_image_says(monkeypatch):
     assert lesser.reshape(-1)[np.argmax(without.reshape(-1))] > 0.05  # without the cost: both fingers on it
 
 
+def test_a_clean_pose_reads_both_fingers_clear(monkeypatch):
+    """``fit.poses`` grades a sound pose ``CLEAN`` only where neither finger reads more than
+    ``CLEAR_FINGER`` squares of object (summed here sample by sample from the frame image: oracle):
+    without that rule the grades are the same but for ``CLEAN`` on the poses whose finger lies on the
+    object's edge (in physics it lands there). A 3-wide bar with a nub 0.25 x 0.25 at t in [2.5, 2.75):
+    the 5-wide hand centred on it has the nub under its left finger."""
+    import jax.numpy as jnp
+    from tectum.hand import HAND
+
+    l, fw = HAND.finger_length, HAND.finger_width
+    h2 = (1.0 / fit.SAMPLES) ** 2
+
+    def more_covered_finger(S, T, w, d_s, d_t, dark):
+        along = (S >= d_s) & (S < d_s + l)
+        left = dark[along & (T >= d_t + w / 2) & (T < d_t + w / 2 + fw)].sum() * h2
+        right = dark[along & (T >= d_t - w / 2 - fw) & (T < d_t - w / 2)].sum() * h2
+        return max(left, right)
+
+    S, T, over_poses = _frame_oracle(more_covered_finger)
+    dark = (((np.abs(T) <= 1.5) & (S >= 0.5)) | ((T >= 2.5) & (T < 2.75) & (S >= 3.0) & (S < 3.25))).astype(np.float32)
+    unseen = np.zeros_like(dark)
+    scores, grades = fit.poses(dark, unseen, HAND, xp=np)
+    device_grades = np.asarray(fit.poses(jnp.asarray(dark), jnp.asarray(unseen), HAND)[1])
+    np.testing.assert_array_equal(device_grades, grades)
+    clear = fit.CLEAR_FINGER
+    monkeypatch.setattr(fit, "CLEAR_FINGER", np.inf)
+    loose = fit.poses(dark, unseen, HAND, xp=np)[1]
+    finger = over_poses(dark)
+    sound = np.isfinite(scores)
+    was_clean = sound & ((loose & fit.CLEAN) > 0)
+    assert np.any(was_clean & (finger > 0.05)) and np.any(was_clean & (finger == 0))  # exercised both ways
+    expected = np.where(was_clean & (finger > clear + 1e-6), loose - fit.CLEAN, loose)
+    np.testing.assert_array_equal(grades[sound], expected[sound])
+
+
 def test_object_before_the_palm_costs_what_the_frame_image_says(monkeypatch):
     """``fit.poses`` charges ``PALM_GAP_COST`` a square of darkness on the palm plate stood forward by
     ``PALM_GAP`` (``-fw <= s <= PALM_GAP`` across the palm's width), summed here sample by sample from
