@@ -465,15 +465,16 @@ def retry(setup: TrialSetup, raw: RawTrials, devices=None) -> RawTrials:
     compiled program), and marked ``retried``. Why: MJX keeps the ``max_geom_pairs`` pairs nearest by
     bounding sphere, and a trial with more pairs near than that may have lost a contact, so its outcome
     is not physics'; on curved objects a sound grasp can bring more than 8 pairs near, and such trials
-    were counted unstable where native MuJoCo held them (docs/measurements.md). Not in a run whose
-    devices span several processes (their programs are collective, and each process's overflows differ):
-    there an overflow stays one."""
+    were counted unstable where native MuJoCo held them (docs/measurements.md). When ``devices`` span
+    several processes, each process steps its own overflowed trials on its own devices among them (a
+    program of one process: the processes' overflows differ, so the pass cannot be collective)."""
     cfg, m = setup.config, len(setup.index)
     raw = RawTrials(*(np.asarray(v)[:m] for v in raw[:4]))  # a program's outputs may be padded beyond m
     over = np.flatnonzero(raw.overflow)
-    several = devices is not None and len({d.process_index for d in devices}) > 1
-    if cfg.retry_geom_pairs <= cfg.max_geom_pairs or over.size == 0 or several:
+    if cfg.retry_geom_pairs <= cfg.max_geom_pairs or over.size == 0:
         return raw
+    if devices is not None:
+        devices = [d for d in devices if d.process_index == jax.process_index()] or None
     again = cfg.replace(max_geom_pairs=cfg.retry_geom_pairs, retry_geom_pairs=0,
                         map_batch=min(cfg.map_batch, cfg.retry_batch))
     sub = setup._replace(index=setup.index[over], models=[setup.models[i] for i in over], qpos=setup.qpos[over],

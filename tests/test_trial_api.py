@@ -146,3 +146,11 @@ def test_an_overflowed_trial_is_stepped_again_at_the_larger_budget():
     again = trials.outcome(setup, trials.retry(setup, padded))
     np.testing.assert_array_equal(again.success, r.success)
     np.testing.assert_array_equal(again.retried, r.retried)
+
+    import jax
+
+    class Elsewhere:  # a device of another process: in a run over several, each steps its own overflows
+        process_index = jax.process_index() + 1
+    spread = trials.outcome(setup, trials.retry(setup, padded, devices=[jax.local_devices()[0], Elsewhere()]))
+    np.testing.assert_array_equal(spread.success, r.success)
+    np.testing.assert_array_equal(spread.retried, r.retried)
