@@ -122,8 +122,9 @@ def real_table(runs):
              if base and base is not run and base["summary"]["n"] != run["summary"]["n"]]
     rows += ["", f"{_where(first)}, native MuJoCo trials with each object's height and mass, {first['cell_cm']} cm a "
              f"square, seed {first['seed']}; reflex: {', '.join(cfgs)} (`real_<split>_fit.json`); baselines from "
-             "`real_<split>.json` (trials before `sim.world.feet`'s fix" + (f"; on their own objects: {', '.join(other)}" if other else "")
-             + "; '-': not run on that split)."]
+             "`real_<split>.json` (run "
+             + ", ".join(f"{b['split']} {b['machine'].get('date', '?')[:10]}" for _, b in runs if b)
+             + (f"; on their own objects: {', '.join(other)}" if other else "") + "; '-': not run on that split)."]
     return "\n".join(rows)
 
 

@@ -421,7 +421,8 @@ def load_object(split: str, name: str, seed: int = 0, shape=(50, 50), cell: floa
     h, w = shape
     room = np.minimum(np.array([w, h]) / 2 - np.maximum(-lo, hi) - _REACH, max_offset)
     if np.any(room < 0):
-        raise ObjectUnusable(f"object {name} ({hi - lo} units across) does not fit a {shape} retina with the hand round it")
+        raise ObjectUnusable(f"object {name} ({hi - lo} units across) does not fit a {shape} retina with the hand "
+                             "round it")
     offset = rng.uniform(-room, room)
     geom = shapely.affinity.translate(geom, w / 2 + offset[0], h / 2 + offset[1])
     geom = geom.simplify(_SIMPLIFY / cell, preserve_topology=True)

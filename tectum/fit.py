@@ -75,7 +75,8 @@ Full hand before fingertips, clean before costly. Each sound pose has a grade (`
 where it is a full-hand grasp (the slot's inner half, by the palm, holds object on ``FULL_FRAC`` of
 its area; else a fingertip grasp), plus ``CLEAN`` where its costs take at most ``1 - CLEAN_RATIO``
 of what it holds and neither finger reads more than ``CLEAR_FINGER`` squares of object (a finger
-on the object's edge, however little of it, blocks the descent). A neighbourhood's winner is its pose of highest grade, then score (``best_pose``).
+on the object's edge, however little of it, blocks the descent). A neighbourhood's winner is its pose
+of highest grade, then score (``best_pose``).
 In physics (native trials on the training splits) clean full-hand poses held 154 / 158, the others
 much less (a tight part's end taken at the fingertips, or a pose whose score the object under both
 fingers has cut, lands on the object): so fingertips are taken only where "a full hand grip is
@@ -113,7 +114,8 @@ from tectum.select import awkwardness, pool
 
 
 __all__ = ["edge_ramps", "sub_square", "fit", "best_pose", "turned", "regional", "candidates", "choose", "poses", "frame", "pose_grid", "STAND_OFFS",
-           "SIDE_SHIFTS", "OPENINGS_FRACTION", "PALM_GAP", "PALM_GAP_COST", "SAMPLES", "GRAD_EPS", "PART_EPS", "FULL_FRAC", "CLEAN_RATIO", "CLEAR_FINGER", "FULL", "CLEAN"]
+           "SIDE_SHIFTS", "OPENINGS_FRACTION", "PALM_GAP", "PALM_GAP_COST", "SAMPLES", "GRAD_EPS", "PART_EPS", "FULL_FRAC",
+           "CLEAN_RATIO", "CLEAR_FINGER", "FULL", "CLEAN"]
 
 SAMPLES = 8  # frame-image samples per unit length (the edge model is resolved to 1/8 square)
 STAND_OFFS = tuple(0.25 * k for k in range(-4, 11))  # palm moved along the approach: -1 .. +2.5
