@@ -123,6 +123,19 @@ def _frame_oracle(per_pose):
                                           for w in ws])
 
 
+def _fingers(S, T, w, d_s, d_t, dark):
+    """``(left, right)``: the frame image's darkness under each finger of the pose (squares), summed
+    sample by sample (the oracle of ``fit.poses``' finger readings)."""
+    from tectum.hand import HAND
+
+    l, fw = HAND.finger_length, HAND.finger_width
+    h2 = (1.0 / fit.SAMPLES) ** 2
+    along = (S >= d_s) & (S < d_s + l)
+    left = dark[along & (T >= d_t + w / 2) & (T < d_t + w / 2 + fw)].sum() * h2
+    right = dark[along & (T >= d_t - w / 2 - fw) & (T < d_t - w / 2)].sum() * h2
+    return left, right
+
+
 def test_object_under_both_fingers_costs_what_the_frame_image_says(monkeypatch):
     """``fit.poses`` charges ``STRADDLE_COST`` a square of the lesser of the two fingers' darkness,
     summed here sample by sample from the frame image (oracle), so the winner leaves a finger clear
@@ -131,16 +144,7 @@ def test_object_under_both_fingers_costs_what_the_frame_image_says(monkeypatch):
     lands on them); shifted a quarter square aside, one finger only."""
     from tectum.hand import HAND
 
-    l, fw = HAND.finger_length, HAND.finger_width
-    h2 = (1.0 / fit.SAMPLES) ** 2
-
-    def lesser_finger(S, T, w, d_s, d_t, dark):
-        along = (S >= d_s) & (S < d_s + l)
-        left = dark[along & (T >= d_t + w / 2) & (T < d_t + w / 2 + fw)].sum() * h2
-        right = dark[along & (T >= d_t - w / 2 - fw) & (T < d_t - w / 2)].sum() * h2
-        return min(left, right)
-
-    S, T, over_poses = _frame_oracle(lesser_finger)
+    S, T, over_poses = _frame_oracle(lambda *pose: min(_fingers(*pose)))
     dark = (((np.abs(T) <= 1.5) & (S >= 0.5)) | ((np.abs(T) <= 2.7) & (S >= 3.0) & (S < 3.5))).astype(np.float32)
     unseen = np.zeros_like(dark)
     with_cost, cost = fit.poses(dark, unseen, HAND, xp=np)[0], fit.STRADDLE_COST
@@ -163,16 +167,7 @@ def test_a_clean_pose_reads_both_fingers_clear(monkeypatch):
     import jax.numpy as jnp
     from tectum.hand import HAND
 
-    l, fw = HAND.finger_length, HAND.finger_width
-    h2 = (1.0 / fit.SAMPLES) ** 2
-
-    def more_covered_finger(S, T, w, d_s, d_t, dark):
-        along = (S >= d_s) & (S < d_s + l)
-        left = dark[along & (T >= d_t + w / 2) & (T < d_t + w / 2 + fw)].sum() * h2
-        right = dark[along & (T >= d_t - w / 2 - fw) & (T < d_t - w / 2)].sum() * h2
-        return max(left, right)
-
-    S, T, over_poses = _frame_oracle(more_covered_finger)
+    S, T, over_poses = _frame_oracle(lambda *pose: max(_fingers(*pose)))
     dark = (((np.abs(T) <= 1.5) & (S >= 0.5)) | ((T >= 2.5) & (T < 2.75) & (S >= 3.0) & (S < 3.25))).astype(np.float32)
     unseen = np.zeros_like(dark)
     scores, grades = fit.poses(dark, unseen, HAND, xp=np)

@@ -116,6 +116,8 @@ def test_an_overflowed_trial_is_stepped_again_at_the_larger_budget():
     ``retry_geom_pairs`` = 24 and marks them ``retried``: their outcome is then that of the larger
     budget from the start, and every trial's success is native MuJoCo's. Without the second pass the
     overflowed trials are unstable failures."""
+    import jax
+
     from tectum.sim import scenes
 
     sc = scenes.generate("ellipse", 8, seed=0)
@@ -146,8 +148,6 @@ def test_an_overflowed_trial_is_stepped_again_at_the_larger_budget():
     again = trials.outcome(setup, trials.retry(setup, padded))
     np.testing.assert_array_equal(again.success, r.success)
     np.testing.assert_array_equal(again.retried, r.retried)
-
-    import jax
 
     class Elsewhere:  # a device of another process: in a run over several, each steps its own overflows
         process_index = jax.process_index() + 1
