@@ -22,6 +22,7 @@ import numpy as np
 
 __all__ = ["rasterise", "check_polygon", "polygon_area", "clip_to_box"]
 
+_PAIRS = 1 << 18  # edge pairs tested at once (check_polygon)
 _ROUND_OFF = 1e-9  # areas (in squares) below this are float64 cancellation, not coverage
 
 
@@ -32,29 +33,34 @@ def polygon_area(vertices: np.ndarray) -> float:
     return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
 
 
-def _segments_cross(p1, p2, q1, q2) -> bool:
-    """True when closed segments p1p2 and q1q2 touch or cross."""
-    def orient(a, b, c):
-        cross = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
-        scale = max(abs(b[0] - a[0]) + abs(b[1] - a[1]), abs(c[0] - a[0]) + abs(c[1] - a[1]), 1e-300)
-        return 0.0 if abs(cross) <= 1e-9 * scale * scale else np.sign(cross)
+def _orient(a, b, c):
+    """Sign of the turn ``a -> b -> c`` for arrays of points ``[..., 2]``: +1 left, -1 right, 0 where
+    the cross product is within ``1e-9`` of the longer leg's squared L1 length (collinear)."""
+    ab, ac = b - a, c - a
+    cross = ab[..., 0] * ac[..., 1] - ab[..., 1] * ac[..., 0]
+    scale = np.maximum(np.maximum(np.abs(ab).sum(-1), np.abs(ac).sum(-1)), 1e-300)
+    return np.where(np.abs(cross) <= 1e-9 * scale * scale, 0.0, np.sign(cross))
 
-    def on_seg(a, b, c):
-        return min(a[0], b[0]) - 1e-9 <= c[0] <= max(a[0], b[0]) + 1e-9 and \
-            min(a[1], b[1]) - 1e-9 <= c[1] <= max(a[1], b[1]) + 1e-9
 
-    o1, o2, o3, o4 = orient(p1, p2, q1), orient(p1, p2, q2), orient(q1, q2, p1), orient(q1, q2, p2)
-    if o1 != o2 and o3 != o4:
-        return True
-    return bool((o1 == 0 and on_seg(p1, p2, q1)) or (o2 == 0 and on_seg(p1, p2, q2))
-                or (o3 == 0 and on_seg(q1, q2, p1)) or (o4 == 0 and on_seg(q1, q2, p2)))
+def _on_segment(a, b, c):
+    """``c`` lies in the bounding box of segment ``ab`` (within ``1e-9``), for arrays ``[..., 2]``."""
+    lo, hi = np.minimum(a, b) - 1e-9, np.maximum(a, b) + 1e-9
+    return np.all((lo <= c) & (c <= hi), -1)
+
+
+def _segments_cross(p1, p2, q1, q2) -> np.ndarray:
+    """``[...]`` bool: the closed segments ``p1 p2`` and ``q1 q2`` touch or cross (points ``[..., 2]``,
+    broadcast): they straddle each other, or an end of one lies on the other."""
+    o1, o2, o3, o4 = _orient(p1, p2, q1), _orient(p1, p2, q2), _orient(q1, q2, p1), _orient(q1, q2, p2)
+    return (((o1 != o2) & (o3 != o4)) | ((o1 == 0) & _on_segment(p1, p2, q1)) | ((o2 == 0) & _on_segment(p1, p2, q2))
+            | ((o3 == 0) & _on_segment(q1, q2, p1)) | ((o4 == 0) & _on_segment(q1, q2, p2)))
 
 
 def check_polygon(vertices) -> np.ndarray:
     """Return ``vertices`` as a float64 ``[n, 2]`` array, or raise ``ValueError``.
 
     A polygon must have at least three finite vertices, be counter-clockwise (positive area) and be
-    simple (no two non-adjacent edges touch).
+    simple (no two non-adjacent edges touch; every pair tested at once, the first in (a, b) order named).
     """
     v = np.asarray(vertices, dtype=np.float64)
     if v.ndim != 2 or v.shape[1] != 2 or v.shape[0] < 3:
@@ -65,12 +71,15 @@ def check_polygon(vertices) -> np.ndarray:
     if area <= 0:
         raise ValueError(f"polygon must be counter-clockwise with positive area, signed area is {area:.4g}")
     n = len(v)
-    for a in range(n):
-        for b in range(a + 2, n):
-            if a == 0 and b == n - 1:
-                continue
-            if _segments_cross(v[a], v[(a + 1) % n], v[b], v[(b + 1) % n]):
-                raise ValueError(f"polygon is not simple: edges {a} and {b} intersect")
+    a, b = np.triu_indices(n, 2)  # edges a and b (edge k runs from vertex k to k + 1), not adjacent
+    keep = ~((a == 0) & (b == n - 1))
+    a, b = a[keep], b[keep]
+    nxt = np.roll(v, -1, 0)
+    for k in range(0, len(a), _PAIRS):  # in blocks: a polygon of thousands of vertices has millions of pairs
+        i, j = a[k:k + _PAIRS], b[k:k + _PAIRS]
+        hit = np.flatnonzero(_segments_cross(v[i], nxt[i], v[j], nxt[j]))
+        if hit.size:
+            raise ValueError(f"polygon is not simple: edges {i[hit[0]]} and {j[hit[0]]} intersect")
     return v
 
 

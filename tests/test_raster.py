@@ -6,6 +6,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 from matplotlib.path import Path
 
+from tectum import raster
 from tectum.raster import check_polygon, polygon_area, rasterise
 
 L_SHAPE = np.array([[0, 0], [6, 0], [6, 2], [2, 2], [2, 8], [0, 8]], float)
@@ -80,3 +81,68 @@ def test_rotated_collinear_edges_are_simple():
     for angle in np.linspace(0, 2 * math.pi, 17):
         v = check_polygon(_rotated(cross, angle, (25, 25)))
         assert polygon_area(v) == pytest.approx(4 * (a - h) * 2 * h + 4 * h * h)
+
+
+def _simple_by_loop(v):
+    """Oracle: every pair of non-adjacent edges, one at a time, by the textbook orientation test."""
+    def orient(a, b, c):
+        cross = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
+        scale = max(abs(b[0] - a[0]) + abs(b[1] - a[1]), abs(c[0] - a[0]) + abs(c[1] - a[1]), 1e-300)
+        return 0.0 if abs(cross) <= 1e-9 * scale * scale else math.copysign(1.0, cross)
+
+    def on_seg(a, b, c):
+        return all(min(a[k], b[k]) - 1e-9 <= c[k] <= max(a[k], b[k]) + 1e-9 for k in (0, 1))
+
+    n = len(v)
+    for a in range(n):
+        for b in range(a + 2, n):
+            if a == 0 and b == n - 1:
+                continue
+            p1, p2, q1, q2 = v[a], v[(a + 1) % n], v[b], v[(b + 1) % n]
+            o1, o2, o3, o4 = orient(p1, p2, q1), orient(p1, p2, q2), orient(q1, q2, p1), orient(q1, q2, p2)
+            if (o1 != o2 and o3 != o4) or (o1 == 0 and on_seg(p1, p2, q1)) or (o2 == 0 and on_seg(p1, p2, q2)) \
+                    or (o3 == 0 and on_seg(q1, q2, p1)) or (o4 == 0 and on_seg(q1, q2, p2)):
+                return (a, b)
+    return None
+
+
+def test_simplicity_check_matches_the_pairwise_loop():
+    # Star polygons (simple), the same with vertices jittered or snapped to a coarse grid (many touch,
+    # cross or run collinear): check_polygon accepts exactly what the loop accepts and names its pair.
+    rng = np.random.default_rng(0)
+    seen = {"simple": 0, "not simple": 0}
+    for trial in range(300):
+        n = int(rng.integers(3, 24))
+        ang = np.sort(rng.uniform(0, 2 * math.pi, n))
+        r = rng.uniform(1, 5, n)
+        v = np.stack([10 + r * np.cos(ang), 10 + r * np.sin(ang)], 1)
+        if trial % 3 == 1:
+            v = v + rng.normal(0, 2.0, v.shape)
+        elif trial % 3 == 2:
+            v = np.round(v / 2) * 2
+        if polygon_area(v) <= 0:
+            continue
+        want = _simple_by_loop(v)
+        if want is None:
+            np.testing.assert_array_equal(check_polygon(v), v)
+            seen["simple"] += 1
+        else:
+            with pytest.raises(ValueError, match=f"edges {want[0]} and {want[1]} intersect"):
+                check_polygon(v)
+            seen["not simple"] += 1
+    assert min(seen.values()) >= 30, seen
+
+
+def test_simplicity_check_of_a_large_polygon_reads_every_block():
+    # 800 vertices: more edge pairs than one block (raster._PAIRS); a crossing in the last block is found
+    n = 800
+    ang = 2 * math.pi * np.arange(n) / n
+    v = np.stack([20 + 10 * np.cos(ang), 20 + 10 * np.sin(ang)], 1)
+    assert n * (n - 3) // 2 > raster._PAIRS
+    np.testing.assert_array_equal(check_polygon(v), v)
+    bad = v.copy()
+    bad[[n - 3, n - 2]] = bad[[n - 2, n - 3]]  # two late vertices swapped: edges n-4 and n-2 cross
+    want = _simple_by_loop(bad)
+    assert want is not None and want[0] > n // 2
+    with pytest.raises(ValueError, match=f"edges {want[0]} and {want[1]} intersect"):
+        check_polygon(bad)
