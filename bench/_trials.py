@@ -16,14 +16,30 @@ from tectum.sim import scenes as sim_scenes
 from tectum.sim import trials as st
 from tectum.sim.trials import TrialConfig, TrialResult
 
-__all__ = ["run", "generate"]
+__all__ = ["run", "generate", "generate_sets"]
 
 
-def generate(family, n, seed, block=64):
+def _block(job):
+    family, n, seed = job
+    return sim_scenes.generate(family, n, seed=seed)
+
+
+def generate(family, n, seed, block=64, workers=1):
     """``n`` scenes of ``family``: ``sim.scenes.generate`` in blocks of ``block`` with seeds
     ``seed * 100003 + block index`` (the same sets as before models were built here)."""
-    return [s for k in range(0, n, block)
-            for s in sim_scenes.generate(family, min(block, n - k), seed=seed * 100003 + k // block)]
+    return generate_sets([(family, n, seed)], block, workers)
+
+
+def generate_sets(sets, block=64, workers=1):
+    """``generate(family, n, seed)`` of each ``(family, n, seed)`` of ``sets``, concatenated; ``workers >
+    1`` draws the blocks in that many spawned processes (the same scenes: each block has its own seed)."""
+    jobs = [(f, min(block, m - k), s * 100003 + k // block) for f, m, s in sets for k in range(0, m, block)]
+    if workers > 1 and len(jobs) > 1:
+        import multiprocessing as mp
+
+        with mp.get_context("spawn").Pool(min(workers, len(jobs))) as pool:  # no fork of a process whose JAX is up
+            return [s for part in pool.map(_block, jobs) for s in part]
+    return [s for job in jobs for s in _block(job)]
 
 
 def run(objects, commands, cfg=TrialConfig(), engine="mjx", devices=None, workers=1, batch=None) -> TrialResult:

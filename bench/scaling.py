@@ -131,7 +131,7 @@ class _Trials:
         want = n_local + n_local // 4 + 4  # the reflex declines a few: prepare enough to attempt n_local
         per = -(-want // len(fams))
         base = seed + 1000 * jax.process_index()
-        sc = [s for i, f in enumerate(fams) for s in _trials.generate(f, per, seed=base + i)]
+        sc = _trials.generate_sets([(f, per, base + i) for i, f in enumerate(fams)], workers=workers)
         sc = [sc[i] for i in np.random.default_rng(base).permutation(len(sc))[:want]]
         cmd = jax.tree_util.tree_map(np.asarray, tectum.reflex(np.stack([s.retina for s in sc]).astype(np.float32)))
         self.setup = trials.prepare([s.polygons for s in sc], cmd, trials.TrialConfig(), workers)

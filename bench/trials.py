@@ -62,7 +62,7 @@ def _batch(n, seed, cfg, workers):
     (declined ones are not attempted: the batch stepped is ``len(setup.index)``)."""
     fams = list(sim_scenes.FAMILIES)
     per = -(-n // len(fams))
-    sc = [s for i, f in enumerate(fams) for s in _trials.generate(f, per, seed=seed * 100 + i)]
+    sc = _trials.generate_sets([(f, per, seed * 100 + i) for i, f in enumerate(fams)], workers=workers)
     order = np.random.default_rng(seed).permutation(len(sc))[:n]
     sc = [sc[i] for i in order]
     cmd = jax.tree_util.tree_map(np.asarray, tectum.reflex(np.stack([s.retina for s in sc]).astype(np.float32)))

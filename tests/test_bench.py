@@ -238,3 +238,16 @@ def test_sensor_sweep_judges_an_object_the_trials_cannot_model_but_does_not_try_
     assert clean["success"] in (0.0, 0.5, 1.0)  # over the two tried
     perturbed = (v for k, v in r.items() if k not in ("n", "n_trials", "not_tried", "clean"))
     assert all("success" in cell["adapted"] for levels in perturbed for cell in levels.values())
+
+
+def test_scene_sets_drawn_in_workers_are_the_serial_ones():
+    from bench import _trials
+    sets = [("bar", 5, 3), ("three", 70, 4)]  # the second spans two blocks (block 64)
+    serial = [s for f, n, seed in sets for s in _trials.generate(f, n, seed)]
+    spread = _trials.generate_sets(sets, workers=2)
+    assert len(spread) == len(serial) == 75
+    for a, b in zip(serial, spread):
+        np.testing.assert_array_equal(a.retina, b.retina)
+        assert len(a.polygons) == len(b.polygons)
+        for p, q in zip(a.polygons, b.polygons):
+            np.testing.assert_array_equal(p, q)
