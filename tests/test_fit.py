@@ -153,7 +153,7 @@ def test_object_under_both_fingers_costs_what_the_frame_image_says(monkeypatch):
     lesser = over_poses(dark)
     sound = np.isfinite(without)
     assert np.any(sound & (lesser > 0.05)) and np.any(sound & (lesser == 0))  # exercised both ways
-    np.testing.assert_allclose((without - with_cost)[sound], cost * lesser[sound], atol=1e-3)
+    np.testing.assert_allclose(without[sound] - with_cost[sound], cost * lesser[sound], atol=1e-3)
     assert lesser.reshape(-1)[np.argmax(with_cost.reshape(-1))] == 0
     assert lesser.reshape(-1)[np.argmax(without.reshape(-1))] > 0.05  # without the cost: both fingers on it
 
@@ -213,7 +213,7 @@ def test_object_before_the_palm_costs_what_the_frame_image_says(monkeypatch):
     zone = over_poses(dark)
     sound = np.isfinite(without)
     assert np.any(sound & (zone > 0.05)) and np.any(sound & (zone == 0))  # exercised both ways
-    np.testing.assert_allclose((without - with_cost)[sound], cost * zone[sound], atol=1e-3)
+    np.testing.assert_allclose(without[sound] - with_cost[sound], cost * zone[sound], atol=1e-3)
     assert zone.reshape(-1)[np.argmax(with_cost.reshape(-1))] == 0
     assert zone.reshape(-1)[np.argmax(without.reshape(-1))] > 0.05  # without the cost: palm at the bar
 
