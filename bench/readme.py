@@ -134,7 +134,9 @@ def render() -> str:
     reflex = [r for r in (_load("reflex_cpu.json"), _load("reflex_gpu.json")) if r]
     if reflex:
         parts += ["", "**The reflex** (`python -m bench.reflex`)", "", reflex_table(reflex)]
-    trials = [r for r in (_load("trials_cpu.json"), _load("trials_gpu.json")) if r]
+    more = sorted(n for n in os.listdir(RESULTS) if n.startswith("trials_gpu_") and n.endswith(".json")) \
+        if os.path.isdir(RESULTS) else []  # runs of one batch size on a card (e.g. 16,384 in a call of its own)
+    trials = [r for r in [_load("trials_cpu.json"), _load("trials_gpu.json")] + [_load(n) for n in more] if r]
     if trials:
         parts += ["", "**Grasp trials** (`python -m bench.trials`)", "", trials_table(trials)]
     real = real_runs()
