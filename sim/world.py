@@ -49,13 +49,22 @@ _TABLE, _FOOT, _OBJECT, _HAND = (0, 2), (2, 0), (4, 0), (0, 4)
 
 # --- objects as boxes -------------------------------------------------------------------------------
 
-def _sections(p, u):
-    """Intervals ``[k, 2]`` of ``v`` where the line ``u = const`` crosses polygon ``p`` (``[n, 2]`` in
-    (u, v))."""
+def _edges(p):
+    """Polygon ``p`` (``[n, 2]`` in (u, v)) as its edges' ``(u_a, v_a, u_b, v_b - v_a, u_b - u_a)``, each
+    ``[n]`` (edge ``k`` runs from vertex ``k`` to ``k + 1``), for ``_sections``."""
     a, b = p, np.roll(p, -1, 0)
-    hit = (a[:, 0] <= u) != (b[:, 0] <= u)  # half-open, so a line through a vertex counts it once
-    v = a[hit, 1] + (u - a[hit, 0]) * (b[hit, 1] - a[hit, 1]) / (b[hit, 0] - a[hit, 0])
-    return np.sort(v).reshape(-1, 2)
+    return a[:, 0], a[:, 1], b[:, 0], b[:, 1] - a[:, 1], b[:, 0] - a[:, 0]
+
+
+def _sections(edges, us):
+    """For each ``u`` of ``us``, the intervals ``[k, 2]`` of ``v`` where the line ``u = const`` crosses
+    the polygon of ``edges`` (``_edges``): a list, one a line."""
+    ua, va, ub, dv, du = edges
+    us = np.asarray(us, np.float64)[:, None]
+    hit = (ua <= us) != (ub <= us)  # half-open, so a line through a vertex counts it once
+    with np.errstate(divide="ignore", invalid="ignore"):  # edges along u never cross: not read
+        v = va + (us - ua) * dv / du
+    return [np.sort(v[k, hit[k]]).reshape(-1, 2) for k in range(len(us))]
 
 
 def _symdiff(a, b):
@@ -72,12 +81,12 @@ def _symdiff(a, b):
 _SAMPLES = 5  # lines per slab on which a slab's boxes are compared with the polygon
 
 
-def _slab(p, u0, u1):
+def _slab(edges, u0, u1):
     """(intervals at the slab's middle, area error of those boxes against the polygon) for slab
-    ``u0 <= u <= u1``."""
-    iv = _sections(p, (u0 + u1) / 2)
+    ``u0 <= u <= u1`` of the polygon of ``edges`` (``_edges``)."""
     us = u0 + (u1 - u0) * (np.arange(_SAMPLES) + 0.5) / _SAMPLES
-    err = (u1 - u0) * np.mean([_symdiff(_sections(p, u), iv) for u in us])
+    iv, *lines = _sections(edges, [(u0 + u1) / 2, *us])
+    err = (u1 - u0) * np.mean([_symdiff(line, iv) for line in lines])
     return iv, err
 
 
@@ -97,8 +106,9 @@ def _boxes_along(p, max_boxes):
     for u in np.unique(p[:, 0])[1:]:
         if u - cuts[-1] >= _MIN_SLAB or u == p[:, 0].max():
             cuts += list(np.linspace(cuts[-1], u, int(np.ceil((u - cuts[-1]) / _MAX_SLAB)) + 1)[1:])
-    slabs = [(cuts[i], cuts[i + 1]) + _slab(p, cuts[i], cuts[i + 1]) for i in range(len(cuts) - 1)]
-    merged = [_slab(p, slabs[i][0], slabs[i + 1][1]) for i in range(len(slabs) - 1)]
+    e = _edges(p)
+    slabs = [(cuts[i], cuts[i + 1]) + _slab(e, cuts[i], cuts[i + 1]) for i in range(len(cuts) - 1)]
+    merged = [_slab(e, slabs[i][0], slabs[i + 1][1]) for i in range(len(slabs) - 1)]
     free = _FREE_MERGE * abs(polygon_area(p))
     while len(slabs) > 1:
         cost = [m[1] - slabs[i][3] - slabs[i + 1][3] for i, m in enumerate(merged)]
@@ -106,7 +116,7 @@ def _boxes_along(p, max_boxes):
         if sum(len(s[2]) for s in slabs) <= max_boxes and cost[i] > free:
             break
         slabs[i:i + 2] = [(slabs[i][0], slabs[i + 1][1]) + merged[i]]
-        merged[max(i - 1, 0):i + 2] = [_slab(p, slabs[j][0], slabs[j + 1][1])
+        merged[max(i - 1, 0):i + 2] = [_slab(e, slabs[j][0], slabs[j + 1][1])
                                        for j in range(max(i - 1, 0), min(i + 1, len(slabs) - 1))]
     if sum(len(s[2]) for s in slabs) > max_boxes:
         raise ValueError(f"polygon needs more than {max_boxes} boxes in any slabbing")
