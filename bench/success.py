@@ -42,7 +42,7 @@ resolves: as ``bench.real`` skips them) is judged for soundness but not tried: s
 others (``n_trials``; ``not_tried`` names them with the reason).
 
   python -m bench.success --sensors --n 16 --json bench/results/sensors_families.json
-  python -m bench.success --sensors --families urdf_train --n 128 --json bench/results/sensors_urdf_train.json
+  python -m bench.success --sensors --families urdf_train --n 720 --json bench/results/sensors_urdf_train.json
 
 Compute per grasp (``bench.baselines.compute``): FLOPs from XLA's cost analysis of the one-scene
 program, and wall time per grasp measured here (commands computed in fixed chunks of ``--chunk``
