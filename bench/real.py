@@ -6,7 +6,7 @@ baselines, with the exhaustive search on the true shape as yardstick, and per-ob
   python -m bench.real --split rgb_train --n 80 --methods reflex --reuse bench/results/real_rgb_train.json
   (the reflex as the package defaults it, with the fit; ``--no-fit``: the footprint veto)
   python -m bench.real --agreement bench/results/real_rgb_train.json --json bench/results/real_agreement_rgb_train.json
-  python -m bench.real --calibration bench/results/real_*_train*.json --json bench/results/real_calibration.json
+  python -m bench.real --calibration bench/results/real_*_train_fit.json --json bench/results/real_calibration.json
 
 ``--agreement`` reruns a finished run's very trials in native MuJoCo and MJX (one compiled program for
 every object: heights and masses per trial) and reports their agreement (``agreement``);
