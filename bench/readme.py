@@ -16,6 +16,13 @@ RESULTS = os.path.join(HERE, "results")
 README = os.path.join(os.path.dirname(HERE), "README.md")
 
 
+def _named(prefix):
+    """The result files ``prefix*.json`` in ``RESULTS``, sorted (none when there is no such folder)."""
+    if not os.path.isdir(RESULTS):
+        return []
+    return sorted(n for n in os.listdir(RESULTS) if n.startswith(prefix) and n.endswith(".json"))
+
+
 def _load(name):
     path = os.path.join(RESULTS, name)
     if not os.path.exists(path):
@@ -134,8 +141,7 @@ def render() -> str:
     reflex = [r for r in (_load("reflex_cpu.json"), _load("reflex_gpu.json")) if r]
     if reflex:
         parts += ["", "**The reflex** (`python -m bench.reflex`)", "", reflex_table(reflex)]
-    more = sorted(n for n in os.listdir(RESULTS) if n.startswith("trials_gpu_") and n.endswith(".json")) \
-        if os.path.isdir(RESULTS) else []  # runs of one batch size on a card (e.g. 16,384 in a call of its own)
+    more = _named("trials_gpu_")  # runs of one batch size on a card (e.g. 16,384 in a call of its own)
     trials = [r for r in [_load("trials_cpu.json"), _load("trials_gpu.json")] + [_load(n) for n in more] if r]
     if trials:
         parts += ["", "**Grasp trials** (`python -m bench.trials`)", "", trials_table(trials)]
@@ -144,7 +150,7 @@ def render() -> str:
         parts += ["", "**Real objects** (`python -m bench.real`): of the objects the exhaustive search on the true "
                   "shape can grasp, the share each method grasps soundly (true shape) / holds in physics", "",
                   real_table(real)]
-    for name in sorted(n for n in os.listdir(RESULTS) if n.startswith("success_") and n.endswith(".json")) if os.path.isdir(RESULTS) else []:
+    for name in _named("success_"):
         r = _load(name)
         if r and r.get("compute"):  # the height reflex's runs (success_height_*) have a table of their own kind
             parts += ["", "**Grasp quality** (`python -m bench.success`): geometric soundness / trial success", "",
